@@ -1,0 +1,35 @@
+# `make demo` and `make test` create (or reuse) the virtual environment themselves.
+PYTHON ?= python3.12
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.tactool-installed
+
+.PHONY: venv demo test lint typecheck unit bench clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+demo: venv
+	$(BIN)/tactool demo --out tactool-demo
+
+lint: venv
+	$(BIN)/ruff check tactool tests benchmarks cli.py
+
+typecheck: venv
+	$(BIN)/mypy
+
+unit: venv
+	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
+
+test: lint typecheck unit
+
+bench: venv
+	$(BIN)/python benchmarks/convert.py
+
+clean:
+	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,53 @@
+"""The `tactool` command line: one typer app, one module per command group.
+
+Heavy libraries (lerobot, torch, cv2) are imported inside the commands so that `tactool --help` is instant.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import traceback
+
+import typer
+
+from tactool.cli import convert as convert_cmd
+from tactool.cli import demo as demo_cmd
+from tactool.cli import inspect as inspect_cmd
+from tactool.cli import synth as synth_cmd
+
+app = typer.Typer(
+    name="tactool",
+    help="Visuo-tactile teleop logs -> LeRobot v3.0 datasets with the Dream-Tac contact gate.\n\n"
+         "Start with `tactool demo`, then `tactool convert LOGS... --out DATASET` and `tactool inspect`.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("synth")(synth_cmd.synth)
+app.command("convert")(convert_cmd.convert)
+app.command("inspect")(inspect_cmd.inspect)
+app.command("demo")(demo_cmd.demo)
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors.")) -> None:
+    if debug:
+        os.environ["TACTOOL_DEBUG"] = "1"
+
+
+def main() -> None:
+    from tactool.errors import TactoolError
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tactool never reaches a model hub
+    try:
+        app()
+    except TactoolError as err:
+        if os.environ.get("TACTOOL_DEBUG"):
+            traceback.print_exc()
+        from tactool.cli.common import err_console
+
+        err_console.print(f"[red]error:[/red] {err}", soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,45 @@
+"""Console helpers shared by the commands: one error line, --json output, progress bars."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+console = Console(highlight=False)
+err_console = Console(stderr=True, highlight=False)
+
+
+def print_json(obj: Any) -> None:
+    from tactool.dataset.writer import _jsonable
+
+    sys.stdout.write(json.dumps(_jsonable(obj), indent=2) + "\n")
+
+
+def progress_bar(quiet: bool) -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=err_console, disable=quiet, transient=False)
+
+
+class ConvertProgress:
+    """Adapter from tactool.convert's progress protocol to a rich progress bar."""
+
+    def __init__(self, bar: Progress) -> None:
+        self.bar = bar
+        self.task: Any = None
+
+    def log_started(self, path: Path, index: int, total: int, frames: int) -> None:
+        self.task = self.bar.add_task(f"[{index + 1}/{total}] {path.name}", total=frames)
+
+    def frame_done(self, done: int) -> None:
+        if self.task is not None:
+            self.bar.update(self.task, completed=done)
+
+    def log_finished(self, path: Path, error: str | None) -> None:
+        if error is not None:
+            err_console.print(f"[red]rejected[/red] {error}", soft_wrap=True)
+        self.task = None

@@ -1,0 +1,92 @@
+"""`tactool convert`: logs -> one LeRobot v3.0 dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from tactool.cli.common import ConvertProgress, console, err_console, print_json, progress_bar
+
+
+def convert(
+    logs: list[Path] = typer.Argument(..., help="Log files, bag folders, or folders that hold logs."),
+    out: Path = typer.Option(..., "--out", "-o", help="Dataset folder to create."),
+    mapping: Path | None = typer.Option(None, "--mapping", "-m", help="Topic -> role mapping file (YAML/JSON)."),
+    task: str | None = typer.Option(None, "--task", help="Language instruction for every episode."),
+    action: str = typer.Option("ee-next", "--action", help="ee-next | joint-next | spacemouse"),
+    tactile_storage: str = typer.Option("video", "--tactile-storage",
+                                        help="video (lossy, small) | image (lossless PNG)"),
+    vcodec: str = typer.Option("libsvtav1", "--vcodec", help="Video codec (lerobot's default is libsvtav1)."),
+    crf: int | None = typer.Option(None, "--crf", help="Codec quality (default: lerobot's)."),
+    gate_resize: int | None = typer.Option(None, "--gate-resize",
+                                           help="Compute rho on frames resized to N x N (the authors' code "
+                                                "uses 224); default: raw frames."),
+    stamps: str = typer.Option("auto", "--stamps", help="auto (header when sane) | header | log"),
+    tolerance_ms: float = typer.Option(25.0, "--tolerance-ms",
+                                       help="Nearest-frame distance beyond which a grid frame counts as a gap."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Convert ROS1/ROS2 bags, MCAP files and folders into a LeRobot v3.0 dataset with the contact gate.
+
+    Each log becomes one episode on a 30 Hz grid. Logs that cannot be read are listed and skipped; the
+    exit status is non-zero if any was rejected.
+
+    Examples:
+
+      tactool convert logs/ --out datasets/peel
+
+      tactool convert a.bag b.bag --out ds --mapping rig.yaml --task "peel the cucumber"
+
+      tactool convert logs/ --out ds --tactile-storage image --overwrite
+    """
+    from tactool.convert import ConvertOptions
+    from tactool.convert import convert as run
+    from tactool.dataset.writer import WriterOptions
+    from tactool.errors import TactoolError
+    from tactool.ingest import ACTION_MODES
+    from tactool.sources import find_logs
+    from tactool.sync import SyncSettings
+
+    if action not in ACTION_MODES:
+        raise TactoolError(f"--action {action!r}: choose one of {', '.join(ACTION_MODES)}")
+    if tactile_storage not in ("video", "image"):
+        raise TactoolError(f"--tactile-storage {tactile_storage!r}: choose video or image")
+    if stamps not in ("auto", "header", "log"):
+        raise TactoolError(f"--stamps {stamps!r}: choose auto, header or log")
+    if out.exists() and not overwrite:
+        raise TactoolError(f"{out} already exists (use --overwrite to replace it)")
+    for p in logs:
+        if not p.exists():
+            raise TactoolError(f"{p}: no such file or folder")
+    found = find_logs(logs)
+    if not found:
+        raise TactoolError(f"no logs found in {', '.join(map(str, logs))}")
+    opts = ConvertOptions(
+        mapping_file=mapping, task=task, action_mode=action,  # type: ignore[arg-type]
+        sync=SyncSettings(stamp_policy=stamps, image_tolerance_ms=tolerance_ms),  # type: ignore[arg-type]
+        writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,  # type: ignore[arg-type]
+                             gate_resize=gate_resize, overwrite=overwrite),
+    )
+    with progress_bar(quiet or as_json) as bar:
+        res = run(found, out, opts, ConvertProgress(bar))
+    summary = {
+        "out": None if res.out is None else str(res.out),
+        "episodes": len(res.episodes), "frames": res.frames, "seconds": round(res.seconds, 2),
+        "gate_share": round(res.gate_seconds / res.seconds, 4) if res.seconds else 0.0,
+        "rejected": res.rejected,
+    }
+    if as_json:
+        print_json(summary)
+    else:
+        if res.out is not None:
+            console.print(f"wrote {len(res.episodes)} episode(s), {res.frames} frames to {res.out} "
+                          f"in {res.seconds:.1f} s")
+        if res.rejected:
+            err_console.print(f"[red]{len(res.rejected)} log(s) rejected:[/red]")
+            for r in res.rejected:
+                err_console.print(f"  {r['error']}", soft_wrap=True)
+    if res.rejected or res.out is None:
+        raise typer.Exit(1)

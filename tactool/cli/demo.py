@@ -1,0 +1,61 @@
+"""`tactool demo`: the whole flow on synthetic logs, printing where everything went."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import typer
+
+from tactool.cli.common import ConvertProgress, console, print_json, progress_bar
+
+MARKER = ".tactool-demo"
+
+
+def demo(
+    out: Path = typer.Option(Path("tactool-demo"), "--out", "-o", help="Folder for the demo's outputs."),
+    episodes: int = typer.Option(3, "--episodes", "-n", min=1),
+    seconds: float = typer.Option(6.0, "--seconds", "-s", min=1.0),
+    scale: float = typer.Option(0.5, "--scale", min=0.05, max=1.0, help="Resolution factor of the logs."),
+    fmt: str = typer.Option("mcap", "--format", "-f", help="Container format of the synthetic logs."),
+    as_json: bool = typer.Option(False, "--json", help="Print the outputs as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Synthesise a few short teleop episodes, convert them, and inspect the dataset.
+
+    Re-running replaces an earlier demo in the same folder; any other existing folder is left alone.
+
+    Example:
+
+      tactool demo --out /tmp/demo --episodes 2 --seconds 4
+    """
+    from tactool.convert import ConvertOptions, convert
+    from tactool.dataset.reader import summarize
+    from tactool.errors import TactoolError
+    from tactool.synth import SynthConfig, write_logs
+
+    if out.exists() and any(out.iterdir()):
+        if not (out / MARKER).exists():
+            raise TactoolError(f"{out} exists and is not a tactool demo folder; choose another --out")
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("outputs of `tactool demo`; safe to delete\n")
+    logs_dir, ds_dir = out / "logs", out / "dataset"
+    with progress_bar(quiet or as_json) as bar:
+        t = bar.add_task("synth", total=episodes)
+        logs = write_logs(logs_dir, SynthConfig(format=fmt, episodes=episodes, seconds=seconds, task="mixed",
+                                                scale=scale),
+                          progress=lambda done, total: bar.update(t, completed=done))
+        res = convert(logs, ds_dir, ConvertOptions(), ConvertProgress(bar))
+    if res.out is None or res.rejected:
+        raise TactoolError("demo conversion failed: " + "; ".join(r["error"] for r in res.rejected))
+    summary = summarize(ds_dir)
+    outputs = {"logs": str(logs_dir), "dataset": str(ds_dir), "episodes": summary["episodes"],
+               "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2)}
+    if as_json:
+        print_json(outputs)
+        return
+    from tactool.cli.inspect import _show_dataset
+
+    _show_dataset(summary)
+    console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})")

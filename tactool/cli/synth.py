@@ -1,0 +1,51 @@
+"""`tactool synth`: deterministic synthetic teleop logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from tactool.cli.common import console, print_json, progress_bar
+
+
+def synth(
+    out_dir: Path = typer.Argument(..., help="Folder to write the logs into (one log per episode)."),
+    fmt: str = typer.Option("mcap", "--format", "-f",
+                            help="rosbag1 | rosbag2-sqlite3 | rosbag2-mcap | mcap | folder"),
+    episodes: int = typer.Option(3, "--episodes", "-n", min=1, help="Number of episodes (logs)."),
+    seconds: float = typer.Option(10.0, "--seconds", "-s", min=0.5, help="Length of each episode."),
+    task: str = typer.Option("peel-cucumber", "--task", "-t",
+                             help="peel-cucumber | cut-banana | insert-usb | play-mahjong | pick-baguette | "
+                                  "clean-whiteboard | mixed"),
+    seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same logs."),
+    scale: float = typer.Option(1.0, "--scale", min=0.05, max=1.0,
+                                help="Resolution factor (1.0 = 640x480 cameras, 400x700 tactile)."),
+    compressed: bool = typer.Option(False, "--compressed", help="Cameras as CompressedImage (JPEG)."),
+    as_json: bool = typer.Option(False, "--json", help="Print the written paths as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Write synthetic teleop logs that look like the real rig.
+
+    Examples:
+
+      tactool synth logs/ --format rosbag1 --episodes 5 --seconds 20
+
+      tactool synth logs/ --format folder --task mixed --scale 0.5
+    """
+    from tactool.errors import TactoolError
+    from tactool.synth import SynthConfig, write_logs
+
+    cfg = SynthConfig(format=fmt, episodes=episodes, seconds=seconds, task=task, seed=seed, scale=scale,
+                      compressed=compressed)
+    with progress_bar(quiet or as_json) as bar:
+        t = bar.add_task(f"synth {fmt}", total=episodes)
+        try:
+            paths = write_logs(out_dir, cfg, progress=lambda done, total: bar.update(t, completed=done))
+        except (ValueError, FileExistsError) as err:
+            raise TactoolError(f"{out_dir}: {err}") from err
+    if as_json:
+        print_json({"logs": [str(p) for p in paths], "config": cfg.__dict__})
+    else:
+        for p in paths:
+            console.print(str(p))

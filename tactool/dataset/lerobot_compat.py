@@ -1,0 +1,142 @@
+"""The few places tactool touches lerobot internals, kept in one module.
+
+- torchcodec needs the system FFmpeg libraries. Where they are missing, lerobot logs a multi-kilobyte
+  traceback on every dataset it opens before it falls back to pyav. tactool probes torchcodec once, quietly,
+  and passes the working backend explicitly, so that warning is never reached.
+- lerobot's StreamingVideoEncoder drops a frame when an encoder queue is full. tactool's encoder blocks
+  instead (back-pressure on the log reader) and checks that every video holds exactly the frames it was fed.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import queue
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class _TorchcodecNoise(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "torchcodec" not in record.getMessage()
+
+
+@cache
+def video_backend() -> str:
+    """'torchcodec' where it loads, else 'pyav' (what lerobot would pick, without its traceback)."""
+    logging.getLogger("lerobot.utils.import_utils").addFilter(_TorchcodecNoise())
+    try:
+        importlib.import_module("torchcodec")
+    except (ImportError, OSError, RuntimeError):
+        return "pyav"
+    return "torchcodec"
+
+
+def quiet_encoders() -> None:
+    """Keep the codecs' and muxer's informational chatter (SVT-AV1 banners, "Starting second pass" of the
+    mp4 muxer, datasets' map bars) off the terminal; errors still reach it."""
+    import os
+
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 reads it when an encoder starts: 1 = errors only
+    _ffmpeg_log_level_error()
+    from datasets.utils import disable_progress_bars
+
+    disable_progress_bars()
+
+
+@cache
+def _ffmpeg_log_level_error() -> None:
+    """lerobot hands libav's logging back to FFmpeg's own callback (restore_default_callback), which prints
+    at INFO; PyAV has no setter for FFmpeg's level, so set it on the libavutil that PyAV loaded."""
+    import ctypes
+    from pathlib import Path as _P
+
+    import av
+
+    libs = sorted((_P(av.__file__).parent.parent / "av.libs").glob("libavutil*.so*"))
+    try:
+        lib = ctypes.CDLL(str(libs[0])) if libs else ctypes.CDLL("libavutil.so")
+        lib.av_log_set_level(16)  # AV_LOG_ERROR
+    except (OSError, AttributeError):
+        pass  # an unusual PyAV build: the chatter stays, nothing breaks
+
+
+def lerobot_version() -> str:
+    from importlib.metadata import version
+
+    return version("lerobot")
+
+
+def _blocking_encoder_class() -> Any:
+    from lerobot.datasets.video_utils import StreamingVideoEncoder
+
+    class BlockingStreamingEncoder(StreamingVideoEncoder):
+        """Streams frames to lerobot's per-camera encoder threads, waiting when a queue is full."""
+
+        fed: dict[str, int]
+
+        def start_episode(self, video_keys: list[str], temp_dir: Path,
+                          depth_video_keys: list[str] | None = None) -> None:
+            self.fed = dict.fromkeys(video_keys, 0)
+            super().start_episode(video_keys, temp_dir, depth_video_keys)
+
+        def feed_frame(self, video_key: str, image: np.ndarray) -> None:
+            thread = self._threads[video_key]
+            q = self._frame_queues[video_key]
+            while True:
+                if not thread.is_alive():
+                    raise RuntimeError(f"video encoder for {video_key} stopped: {self._error(video_key)}")
+                try:
+                    # No copy: tactool hands over a fresh array per decoded frame and never mutates it.
+                    q.put(image, timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
+            self.fed[video_key] += 1
+
+        def _error(self, video_key: str) -> str:
+            try:
+                status, msg = self._result_queues[video_key].get_nowait()
+            except queue.Empty:
+                return "no error reported"
+            return str(msg) if status == "error" else "exited early"
+
+        def finish_episode(self) -> dict[str, tuple[Path, dict[str, Any] | None]]:
+            import av
+
+            fed = dict(self.fed)
+            results: dict[str, tuple[Path, dict[str, Any] | None]] = super().finish_episode()
+            for key, (path, _stats) in results.items():
+                with av.open(str(path)) as c:
+                    frames = c.streams.video[0].frames
+                if frames != fed[key]:
+                    raise RuntimeError(f"video of {key} holds {frames} frames, {fed[key]} were written")
+            return results
+
+    return BlockingStreamingEncoder
+
+
+def dataset_class() -> Any:
+    """LeRobotDataset whose streaming encoder never drops a frame."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    encoder_cls = _blocking_encoder_class()
+
+    class TactoolLeRobotDataset(LeRobotDataset):
+        @staticmethod
+        def _build_streaming_encoder(fps: int, rgb_encoder: Any, depth_encoder: Any, encoder_queue_maxsize: int,
+                                     encoder_threads: int | None) -> Any:
+            return encoder_cls(fps=fps, rgb_encoder=rgb_encoder, depth_encoder=depth_encoder,
+                               queue_maxsize=encoder_queue_maxsize, encoder_threads=encoder_threads)
+
+    return TactoolLeRobotDataset
+
+
+def open_dataset(root: Path, episodes: list[int] | None = None) -> Any:
+    """LeRobotDataset for reading a local dataset, with the quiet video backend."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(f"local/{root.name}", root=root, episodes=episodes, video_backend=video_backend())

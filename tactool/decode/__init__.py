@@ -1,0 +1,29 @@
+"""Message objects -> numpy, one registry keyed by message type."""
+
+from tactool.decode.registry import (
+    decode_image,
+    decode_lowdim,
+    header_stamp_ns,
+    image_meta,
+    is_image_type,
+    lowdim_kind,
+    normalize_msgtype,
+    supported_types,
+)
+from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
+
+__all__ = [
+    "ImageMeta",
+    "JointSample",
+    "JoySample",
+    "RobotSample",
+    "TwistSample",
+    "decode_image",
+    "decode_lowdim",
+    "header_stamp_ns",
+    "image_meta",
+    "is_image_type",
+    "lowdim_kind",
+    "normalize_msgtype",
+    "supported_types",
+]

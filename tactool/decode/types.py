@@ -1,0 +1,47 @@
+"""What decoders produce: plain numpy records, independent of the container they came from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass(frozen=True)
+class ImageMeta:
+    """Cheap facts about an image message, read without decoding its pixels (pass 1 of conversion)."""
+
+    width: int | None  # None for compressed images (known only after decoding)
+    height: int | None
+    encoding: str  # "rgb8", "bgr8", ..., or "jpeg" / "png" for CompressedImage
+
+
+@dataclass(frozen=True)
+class RobotSample:
+    """One robot state message. Arrays are float64; missing parts are None."""
+
+    q: npt.NDArray[np.float64] | None  # (7,) joint positions [rad]
+    dq: npt.NDArray[np.float64] | None  # (7,) joint velocities
+    ee_pose: npt.NDArray[np.float64] | None  # (4, 4) base->end-effector transform (row-major numpy matrix)
+    gripper_width: float | None = None
+
+
+@dataclass(frozen=True)
+class JointSample:
+    names: tuple[str, ...]
+    position: npt.NDArray[np.float64]
+    velocity: npt.NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True)
+class TwistSample:
+    """SpaceMouse axes: linear xyz then angular xyz."""
+
+    axes: npt.NDArray[np.float64]  # (6,)
+
+
+@dataclass(frozen=True)
+class JoySample:
+    axes: npt.NDArray[np.float64]
+    buttons: npt.NDArray[np.int32]

@@ -1,0 +1,45 @@
+"""One small error tree. Every message names the file, and the topic / index / time where they apply."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class TactoolError(Exception):
+    """Base of every error tactool raises on purpose; the CLI prints its message as one line."""
+
+
+class SourceError(TactoolError):
+    """A log cannot be opened or read."""
+
+    def __init__(self, path: Path | str, reason: str, *, topic: str | None = None,
+                 index: int | None = None, time_ns: int | None = None) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        self.topic = topic
+        self.index = index
+        self.time_ns = time_ns
+        where = [str(path)]
+        if topic is not None:
+            where.append(f"topic {topic}")
+        if index is not None:
+            where.append(f"message {index}")
+        if time_ns is not None:
+            where.append(f"t={time_ns / 1e9:.3f}s")
+        super().__init__(f"{', '.join(where)}: {reason}")
+
+
+class DecodeError(SourceError):
+    """A message cannot be turned into an array."""
+
+
+class MappingError(TactoolError):
+    """Topics cannot be mapped to roles, or a mapping file is invalid."""
+
+
+class SyncError(TactoolError):
+    """Streams cannot be put on a common grid."""
+
+
+class DatasetError(TactoolError):
+    """A dataset cannot be written, read or is not what it claims to be."""

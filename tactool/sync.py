@@ -1,0 +1,174 @@
+"""Multi-rate streams -> one fixed-rate grid: nearest frame for images, interpolation for proprioception,
+hold for teleop; with per-frame skew and drop/duplicate/gap accounting. Pure numpy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+NS = 1_000_000_000
+StampPolicy = Literal["auto", "header", "log"]
+
+
+@dataclass(frozen=True)
+class SyncSettings:
+    fps: int = 30
+    image_tolerance_ms: float = 25.0  # a frame farther than this from its grid time counts as a gap
+    stamp_policy: StampPolicy = "auto"
+    max_header_offset_ms: float = 500.0  # header stamps farther than this from log time are not sane
+    start_ns: int | None = None  # grid start (default: when every required stream has started)
+
+    def to_dict(self) -> dict[str, object]:
+        return {"fps": self.fps, "image_tolerance_ms": self.image_tolerance_ms,
+                "stamp_policy": self.stamp_policy, "max_header_offset_ms": self.max_header_offset_ms}
+
+
+@dataclass(frozen=True)
+class StreamTimes:
+    times_ns: npt.NDArray[np.int64]  # chosen time of each message, in log order
+    source: Literal["header", "log"]
+    reason: str  # why that source was chosen
+
+
+def choose_times(log_ns: npt.NDArray[np.int64], header_ns: npt.NDArray[np.int64],
+                 settings: SyncSettings) -> StreamTimes:
+    """Header stamps when every one is set (non-zero) and within max_header_offset of log time."""
+    if settings.stamp_policy == "log" or len(header_ns) == 0:
+        return StreamTimes(log_ns, "log", "policy" if settings.stamp_policy == "log" else "no header")
+    unset = int(np.count_nonzero(header_ns <= 0))
+    offset = np.abs(header_ns - log_ns)
+    insane = int(np.count_nonzero(offset > settings.max_header_offset_ms * 1e6))
+    if settings.stamp_policy == "header":
+        if unset:
+            raise ValueError(f"{unset} header stamps are unset (0) but --stamps header was requested")
+        return StreamTimes(header_ns, "header", "policy")
+    if unset:
+        return StreamTimes(log_ns, "log", f"{unset} header stamps unset")
+    if insane:
+        return StreamTimes(log_ns, "log", f"{insane} header stamps > {settings.max_header_offset_ms:g} ms "
+                                          "from log time")
+    return StreamTimes(header_ns, "header", "header stamps set and sane")
+
+
+def make_grid(starts_ns: list[int], ends_ns: list[int], settings: SyncSettings) -> npt.NDArray[np.int64]:
+    """Grid from the latest stream start to the earliest stream end, at settings.fps."""
+    start = max(starts_ns) if settings.start_ns is None else settings.start_ns
+    end = min(ends_ns)
+    if end < start:
+        return np.zeros(0, dtype=np.int64)
+    n = int((end - start) * settings.fps // NS) + 1
+    return start + (np.arange(n, dtype=np.int64) * NS) // settings.fps
+
+
+@dataclass
+class NearestResult:
+    msg_index: npt.NDArray[np.int64]  # (N,) index into the stream's messages for each grid frame
+    skew_ns: npt.NDArray[np.int64]  # (N,) chosen message time - grid time
+    gaps: list[tuple[int, float]] = field(default_factory=list)  # (grid frame, |skew| ms) beyond tolerance
+    duplicated: int = 0  # grid frames that repeat the previous frame's message
+    unused: int = 0  # messages inside the grid span that no grid frame uses
+    dropped: int = 0  # frames missing from the stream, estimated from its inter-frame gaps
+    out_of_order: int = 0  # messages whose time is earlier than the previous one's
+
+
+def nearest(times_ns: npt.NDArray[np.int64], grid_ns: npt.NDArray[np.int64],
+            settings: SyncSettings) -> NearestResult:
+    order = np.argsort(times_ns, kind="stable")
+    st = times_ns[order]
+    pos = np.searchsorted(st, grid_ns)
+    lo = np.clip(pos - 1, 0, len(st) - 1)
+    hi = np.clip(pos, 0, len(st) - 1)
+    pick = np.where(np.abs(st[hi] - grid_ns) < np.abs(grid_ns - st[lo]), hi, lo)
+    msg_index = order[pick].astype(np.int64)
+    skew = (st[pick] - grid_ns).astype(np.int64)
+    tol = settings.image_tolerance_ms * 1e6
+    gaps = [(int(i), float(abs(skew[i])) / 1e6) for i in np.flatnonzero(np.abs(skew) > tol)]
+    duplicated = int(np.count_nonzero(pick[1:] == pick[:-1])) if len(pick) > 1 else 0
+    inside = (st >= grid_ns[0] - tol) & (st <= grid_ns[-1] + tol) if len(grid_ns) else np.zeros(0, bool)
+    unused = int(np.count_nonzero(inside)) - len(np.unique(pick))
+    period = NS / settings.fps
+    d = np.diff(st)
+    dropped = int(np.sum(np.maximum(np.rint(d[d > 1.5 * period] / period) - 1, 0))) if len(d) else 0
+    out_of_order = int(np.count_nonzero(np.diff(times_ns) < 0))
+    return NearestResult(msg_index, skew, gaps, duplicated, max(unused, 0), dropped, out_of_order)
+
+
+def interpolate(times_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64],
+                grid_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+    """Linear interpolation of (M, D) samples onto the grid; held constant beyond the ends."""
+    order = np.argsort(times_ns, kind="stable")
+    t = times_ns[order].astype(np.float64)
+    v = values[order]
+    g = grid_ns.astype(np.float64)
+    return np.stack([np.interp(g, t, v[:, j]) for j in range(v.shape[1])], axis=1)
+
+
+def hold(times_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64], grid_ns: npt.NDArray[np.int64],
+         default: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Last sample at or before each grid time (`default` before the first): for on-change teleop topics."""
+    order = np.argsort(times_ns, kind="stable")
+    t = times_ns[order]
+    v = values[order]
+    idx = np.searchsorted(t, grid_ns, side="right") - 1
+    out = np.repeat(default[None, :], len(grid_ns), axis=0).astype(np.float64)
+    ok = idx >= 0
+    out[ok] = v[idx[ok]]
+    return out
+
+
+def quat_from_matrix(r: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """3x3 rotation -> unit quaternion (w, x, y, z), w >= 0."""
+    w = np.sqrt(max(0.0, 1.0 + r[0, 0] + r[1, 1] + r[2, 2])) / 2.0
+    x = np.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2])) / 2.0
+    y = np.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2])) / 2.0
+    z = np.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2])) / 2.0
+    x = np.copysign(x, r[2, 1] - r[1, 2])
+    y = np.copysign(y, r[0, 2] - r[2, 0])
+    z = np.copysign(z, r[1, 0] - r[0, 1])
+    q = np.array([w, x, y, z])
+    return q / np.linalg.norm(q)
+
+
+def interpolate_rotations(times_ns: npt.NDArray[np.int64], quats: npt.NDArray[np.float64],
+                          grid_ns: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+    """Slerp of (M, 4) quaternions onto the grid (held beyond the ends) -> (N, 4)."""
+    order = np.argsort(times_ns, kind="stable")
+    t = times_ns[order]
+    q = quats[order].copy()
+    for i in range(1, len(q)):  # one hemisphere, so slerp takes the short way
+        if np.dot(q[i - 1], q[i]) < 0:
+            q[i] = -q[i]
+    hi = np.clip(np.searchsorted(t, grid_ns, side="right"), 1, len(t) - 1) if len(t) > 1 else None
+    if hi is None:
+        return np.repeat(q[:1], len(grid_ns), axis=0)
+    lo = hi - 1
+    span = (t[hi] - t[lo]).astype(np.float64)
+    u = np.clip(np.where(span > 0, (grid_ns - t[lo]) / np.where(span > 0, span, 1), 0.0), 0.0, 1.0)
+    q0, q1 = q[lo], q[hi]
+    dot = np.clip(np.sum(q0 * q1, axis=1), -1.0, 1.0)
+    theta = np.arccos(dot)
+    small = theta < 1e-6
+    s = np.sin(np.where(small, 1.0, theta))
+    a = np.where(small, 1 - u, np.sin((1 - u) * theta) / s)
+    b = np.where(small, u, np.sin(u * theta) / s)
+    out = a[:, None] * q0 + b[:, None] * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def rotvec_from_quat(q: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """(N, 4) (w, x, y, z) -> (N, 3) rotation vectors, unwrapped so consecutive vectors stay close
+    (a flip between +pi and -pi about the same axis would look like a huge jump to a policy)."""
+    q = q * np.where(q[:, :1] < 0, -1.0, 1.0)
+    vn = np.linalg.norm(q[:, 1:], axis=1)
+    angle = 2.0 * np.arctan2(vn, q[:, 0])
+    axis = np.where(vn[:, None] > 1e-12, q[:, 1:] / np.where(vn > 1e-12, vn, 1.0)[:, None], 0.0)
+    out = axis * angle[:, None]
+    for i in range(1, len(out)):
+        if vn[i] <= 1e-12:
+            continue
+        cands = [out[i] + axis[i] * (2 * np.pi * k) for k in (-1, 0, 1)]
+        out[i] = min(cands, key=lambda c: float(np.linalg.norm(c - out[i - 1])))
+    return out

@@ -1,0 +1,91 @@
+"""Independent readers for the round-trip tests: the raw messages of a synthetic log through the real
+third-party readers (rosbags, mcap_ros2, pandas/cv2), without any tactool code in the reading path."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+TAC = {"left": "/xense/left/rectify", "right": "/xense/right/rectify"}
+FRANKA = "/franka_state_controller/franka_states"
+
+
+def _stamp(msg: Any) -> int:
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(getattr(st, "nanosec", getattr(st, "nsec", 0)))
+
+
+def _image(msg: Any) -> np.ndarray:
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    img = data.reshape(msg.height, msg.step)[:, : msg.width * 3].reshape(msg.height, msg.width, 3)
+    return img[..., ::-1] if msg.encoding == "bgr8" else img
+
+
+def _q(msg: Any) -> np.ndarray:
+    return np.asarray(msg.q, dtype=np.float64)
+
+
+def read(path: Path, fmt: str) -> dict[str, list[tuple[int, Any]]]:
+    """topic -> [(header stamp ns, payload)] for the tactile streams (RGB arrays) and the robot state (q)."""
+    want = {TAC["left"]: _image, TAC["right"]: _image, FRANKA: _q}
+    out: dict[str, list[tuple[int, Any]]] = {t: [] for t in want}
+    if fmt in ("rosbag1", "rosbag2-sqlite3", "rosbag2-mcap"):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        root = Path(__file__).resolve().parents[1] / "tactool" / "decode" / "msgs" / "ros2" / "franka_msgs"
+        types: dict[str, Any] = {}
+        for f in root.glob("*.msg"):
+            types.update(get_types_from_msg(f.read_text(), f"franka_msgs/msg/{f.stem}"))
+        store.register(types)
+        with AnyReader([path], default_typestore=store) as r:
+            conns = [c for c in r.connections if c.topic in want]
+            for c, _t, raw in r.messages(connections=conns):
+                msg = r.deserialize(raw, c.msgtype)
+                out[c.topic].append((_stamp(msg), want[c.topic](msg)))
+    elif fmt == "mcap":
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+
+        with path.open("rb") as f:
+            for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                    topics=list(want)):
+                out[ch.topic].append((_stamp(msg), want[ch.topic](msg)))
+    elif fmt == "folder":
+        import pandas as pd
+
+        for side, topic in TAC.items():
+            ts = pd.read_csv(path / f"tactile_{side}" / "timestamps.csv")
+            files = sorted(p for p in (path / f"tactile_{side}").iterdir() if p.suffix in (".png", ".jpg"))
+            for hdr, f in zip(ts["header_ns"], files, strict=True):
+                out[topic].append((int(hdr), cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)))
+        rs = pd.read_parquet(path / "robot_state.parquet")
+        qcols = [f"q_{i}" for i in range(1, 8)]
+        tcol = "header_ns" if "header_ns" in rs.columns else "timestamp_ns"
+        out[FRANKA] = [(int(t), row) for t, row in zip(rs[tcol], rs[qcols].to_numpy(), strict=True)]
+    else:
+        raise ValueError(fmt)
+    return out
+
+
+def nearest_index(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    return np.abs(times[None, :] - grid[:, None]).argmin(axis=1)
+
+
+def reference_rho(left: list[np.ndarray], right: list[np.ndarray]) -> np.ndarray:
+    def deltas(frames: list[np.ndarray]) -> np.ndarray:
+        d = np.zeros(len(frames))
+        for t in range(1, len(frames)):
+            d[t] = np.abs(frames[t].astype(np.int16) - frames[t - 1].astype(np.int16)).mean() / 255.0
+        return d
+
+    return np.maximum(deltas(left), deltas(right))
+
+
+def reference_gate(rho: np.ndarray) -> np.ndarray:
+    z = np.clip(4.0 * (rho - 0.002) / (0.001 + 1e-6), -30, 30)
+    return 0.15 + 0.85 / (1 + np.exp(-z))

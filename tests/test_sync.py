@@ -1,0 +1,96 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tactool.kinematics import Q_HOME, matrix_from_rotvec, panda_fk, pose_vector, rotvec_from_matrix
+from tactool.sync import (
+    NS,
+    SyncSettings,
+    choose_times,
+    hold,
+    interpolate,
+    interpolate_rotations,
+    make_grid,
+    nearest,
+    quat_from_matrix,
+    rotvec_from_quat,
+)
+
+
+def test_grid_spans_common_interval() -> None:
+    g = make_grid([NS // 10, 0], [2 * NS, 3 * NS], SyncSettings())
+    assert g[0] == NS // 10
+    assert g[-1] <= 2 * NS and 2 * NS - g[-1] < NS / 30
+    assert np.all(np.diff(g) > 0)
+    assert len(make_grid([5], [4], SyncSettings())) == 0
+
+
+def test_nearest_counts_drops_duplicates_and_gaps() -> None:
+    s = SyncSettings()
+    grid = make_grid([0], [NS], s)
+    t = grid.copy() + 1_000_000  # 1 ms late
+    t = np.delete(t, [10, 11, 12])  # three dropped frames
+    r = nearest(t, grid, s)
+    assert r.dropped == 3
+    assert r.duplicated >= 2  # frames 10..12 reuse neighbours
+    assert [k for k, _ in r.gaps] == [10, 11, 12]  # each > 25 ms from its nearest frame
+    assert np.abs(r.skew_ns).max() <= 67_000_000  # the middle of the hole is two periods away
+    assert r.msg_index[0] == 0 and r.msg_index[-1] == len(t) - 1
+
+
+def test_nearest_handles_out_of_order() -> None:
+    s = SyncSettings()
+    grid = make_grid([0], [NS // 3], s)
+    t = grid.copy()
+    t[[3, 4]] = t[[4, 3]]
+    r = nearest(t, grid, s)
+    assert r.out_of_order == 1
+    assert r.msg_index[3] == 4 and r.msg_index[4] == 3
+
+
+def test_choose_times() -> None:
+    s = SyncSettings()
+    log = np.arange(5, dtype=np.int64) * 33_000_000 + 10**18
+    assert choose_times(log, log - 2_000_000, s).source == "header"
+    zeros = log.copy()
+    zeros[2] = 0
+    assert choose_times(log, zeros, s).source == "log"
+    assert choose_times(log, log - 10 * NS, s).source == "log"
+    assert choose_times(log, log - 2_000_000, SyncSettings(stamp_policy="log")).source == "log"
+    with pytest.raises(ValueError, match="unset"):
+        choose_times(log, zeros, SyncSettings(stamp_policy="header"))
+
+
+def test_interpolate_and_hold() -> None:
+    t = np.array([0, 10, 20], dtype=np.int64)
+    v = np.array([[0.0], [1.0], [3.0]])
+    g = np.array([-5, 5, 15, 25], dtype=np.int64)
+    np.testing.assert_allclose(interpolate(t, v, g)[:, 0], [0, 0.5, 2, 3])
+    np.testing.assert_allclose(hold(t, v, g, np.array([-1.0]))[:, 0], [-1, 0, 1, 3])
+
+
+def test_fk_home_and_rotations() -> None:
+    t = panda_fk(Q_HOME)
+    np.testing.assert_allclose(t[:3, 3], [0.3069, 0.0, 0.4869], atol=2e-4)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        v = rng.normal(size=3)
+        v *= rng.uniform(0, np.pi) / np.linalg.norm(v)
+        r = matrix_from_rotvec(v)
+        np.testing.assert_allclose(matrix_from_rotvec(rotvec_from_matrix(r)), r, atol=1e-9)
+        q = quat_from_matrix(r)
+        np.testing.assert_allclose(matrix_from_rotvec(rotvec_from_quat(q[None])[0]), r, atol=1e-9)
+    assert pose_vector(t).shape == (6,)
+
+
+def test_slerp_midpoint_and_unwrap() -> None:
+    r0, r1 = matrix_from_rotvec([0, 0, 0.0]), matrix_from_rotvec([0, 0, 1.0])
+    q = np.stack([quat_from_matrix(r0), quat_from_matrix(r1)])
+    out = interpolate_rotations(np.array([0, 10]), q, np.array([5]))
+    np.testing.assert_allclose(rotvec_from_quat(out)[0], [0, 0, 0.5], atol=1e-9)
+    # rotations about x near pi: the unwrapped vectors stay continuous instead of flipping sign
+    angles = np.linspace(np.pi - 0.05, np.pi + 0.05, 11)
+    quats = np.stack([quat_from_matrix(matrix_from_rotvec([a, 0, 0])) for a in angles])
+    rv = rotvec_from_quat(quats)
+    assert np.abs(np.diff(rv, axis=0)).max() < 0.02
