@@ -5,6 +5,7 @@ tactile views, default AV1. Both sides write the same frames with the same codec
   - tactool: `tactool.convert` on the log (reading, decoding, sync, gate, streaming encode), end to end;
   - lerobot: the same frames, already decoded in memory, through LeRobotDataset.add_frame / save_episode
     with lerobot's defaults (PNG staging, then encoding). Its reading time is not counted.
+Importing lerobot and torch happens before either clock starts.
 Each side runs in its own process so peak RSS is its own. A 60 s episode checks that tactool's memory does
 not grow with episode length.
 
@@ -26,6 +27,7 @@ CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 mode, log, out = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
+import lerobot.datasets.lerobot_dataset  # both sides import lerobot and torch before the clock starts
 if mode == "tactool":
     from tactool.convert import ConvertOptions, convert
     t0 = time.perf_counter()

@@ -3,20 +3,17 @@
 - torchcodec needs the system FFmpeg libraries. Where they are missing, lerobot logs a multi-kilobyte
   traceback on every dataset it opens before it falls back to pyav. tactool probes torchcodec once, quietly,
   and passes the working backend explicitly, so that warning is never reached.
-- lerobot's StreamingVideoEncoder drops a frame when an encoder queue is full. tactool's encoder blocks
-  instead (back-pressure on the log reader) and checks that every video holds exactly the frames it was fed.
+- lerobot's StreamingVideoEncoder drops a frame when an encoder queue is full; `dataset_class()` plugs in
+  tactool's encoder (tactool/dataset/encoder.py), which blocks instead.
 """
 
 from __future__ import annotations
 
 import importlib
 import logging
-import queue
 from functools import cache
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 
 class _TorchcodecNoise(logging.Filter):
@@ -70,60 +67,13 @@ def lerobot_version() -> str:
     return version("lerobot")
 
 
-def _blocking_encoder_class() -> Any:
-    from lerobot.datasets.video_utils import StreamingVideoEncoder
-
-    class BlockingStreamingEncoder(StreamingVideoEncoder):
-        """Streams frames to lerobot's per-camera encoder threads, waiting when a queue is full."""
-
-        fed: dict[str, int]
-
-        def start_episode(self, video_keys: list[str], temp_dir: Path,
-                          depth_video_keys: list[str] | None = None) -> None:
-            self.fed = dict.fromkeys(video_keys, 0)
-            super().start_episode(video_keys, temp_dir, depth_video_keys)
-
-        def feed_frame(self, video_key: str, image: np.ndarray) -> None:
-            thread = self._threads[video_key]
-            q = self._frame_queues[video_key]
-            while True:
-                if not thread.is_alive():
-                    raise RuntimeError(f"video encoder for {video_key} stopped: {self._error(video_key)}")
-                try:
-                    # No copy: tactool hands over a fresh array per decoded frame and never mutates it.
-                    q.put(image, timeout=0.5)
-                    break
-                except queue.Full:
-                    continue
-            self.fed[video_key] += 1
-
-        def _error(self, video_key: str) -> str:
-            try:
-                status, msg = self._result_queues[video_key].get_nowait()
-            except queue.Empty:
-                return "no error reported"
-            return str(msg) if status == "error" else "exited early"
-
-        def finish_episode(self) -> dict[str, tuple[Path, dict[str, Any] | None]]:
-            import av
-
-            fed = dict(self.fed)
-            results: dict[str, tuple[Path, dict[str, Any] | None]] = super().finish_episode()
-            for key, (path, _stats) in results.items():
-                with av.open(str(path)) as c:
-                    frames = c.streams.video[0].frames
-                if frames != fed[key]:
-                    raise RuntimeError(f"video of {key} holds {frames} frames, {fed[key]} were written")
-            return results
-
-    return BlockingStreamingEncoder
-
-
 def dataset_class() -> Any:
     """LeRobotDataset whose streaming encoder never drops a frame."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    encoder_cls = _blocking_encoder_class()
+    from tactool.dataset.encoder import blocking_encoder_class
+
+    encoder_cls = blocking_encoder_class()
 
     class TactoolLeRobotDataset(LeRobotDataset):
         @staticmethod

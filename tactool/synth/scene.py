@@ -182,7 +182,7 @@ class SceneRenderer:
         fw = max(1, round(self.k[0, 0] * 0.018 / float(fd.mean())))
         for i in range(2):
             cv2.line(img, tuple(fq16[i]), tuple(fq16[i + 2]), (60, 60, 64), fw, cv2.LINE_AA, 4)
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
     def wrist(self, t_s: float) -> U8:
         ee = self._ee(t_s)
@@ -209,4 +209,4 @@ class SceneRenderer:
             x_out = x_in + sgn * fw
             poly = np.array([[x_in, 0.66 * hgt], [x_out, 0.62 * hgt], [x_out, hgt], [x_in, hgt]])
             cv2.fillConvexPoly(img, np.round(poly * 16).astype(np.int32), (48, 48, 52), cv2.LINE_AA, 4)
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)

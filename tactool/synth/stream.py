@@ -179,7 +179,7 @@ def spacenav_axes(script: Script, poll_s: F64) -> F64:
     lead = poll_s + 0.05  # sampling holds the last pose beyond the end
     ee = [panda_fk(q) for q in script.sample(script.q, lead)]
     pos = np.array([t[:3, 3] for t in ee])
-    axes = np.zeros((len(poll_s), 6))
+    axes: F64 = np.zeros((len(poll_s), 6))
     axes[:, :3] = np.gradient(pos, lead, axis=0) / V_MAX
     for i in range(1, len(ee)):
         rel = ee[i][:3, :3] @ ee[i - 1][:3, :3].T
@@ -192,7 +192,8 @@ def spacenav_axes(script: Script, poll_s: F64) -> F64:
 
 
 def _spacenav(script: Script, rng: np.random.Generator) -> Iterator[Record]:
-    poll = np.arange(0.0, script.seconds, 1.0 / SPACENAV_HZ) + rng.uniform(0, 1.0 / SPACENAV_HZ)
+    poll = np.arange(0.0, script.seconds, 1.0 / SPACENAV_HZ, dtype=np.float64)
+    poll += float(rng.uniform(0, 1.0 / SPACENAV_HZ))  # the puck's event clock has its own phase
     axes = spacenav_axes(script, poll)
     buttons = np.zeros((len(poll), 2))
     press_ns = [script.grasp_ns, script.release_ns] if script.spec.grasp else []

@@ -30,9 +30,19 @@ FULL_W, FULL_H = 400, 700
 class Calibration:
     """Constants of the synthetic gel's frame statistics (grey levels and px are at scale 1).
 
-    Set so that peel-cucumber at scale 1 matches the paper's Peel Cucumber statistics. Measured on the
-    logs of seed 0, episodes 0-2, 10 s each, rho read back through rosbags' AnyReader (the test
-    tests/test_synth.py::test_calibration_peel_cucumber): see that test for the accepted ranges.
+    Tuned so that peel-cucumber matches the paper's Peel Cucumber numbers (median 1.73e-3, p90 6.08e-3,
+    mean 2.73e-3, std 2.32e-3, gate time average 0.48-0.61). Measured on rosbag1 logs of seed 0, episodes
+    0-2, 10 s each (884 steps), rho from the raw uint8 frames read back through rosbags' AnyReader, as
+    tests/test_synth.py::test_calibration_peel_cucumber does:
+
+        scale 1.0:  median 1.75e-3, p90 6.14e-3, mean 3.06e-3, std 2.11e-3, gate average 0.58-0.61
+        scale 0.5:  median 1.75e-3, p90 6.41e-3, mean 3.09e-3, std 2.25e-3, gate average 0.56-0.59
+        scale 0.25: median 1.70e-3, p90 6.17e-3, mean 3.02e-3, std 2.07e-3, gate average 0.56-0.61
+
+    The noise floor is per pixel, so it does not depend on the scale; contact deltas vary by a few percent
+    with it (marker and texture rendering at coarser pixels). Other tasks use the same gel with their own
+    slip gain and surface relief, so their statistics differ by design. rho on frames resized to 224x224
+    (the authors' code) averages the noise down and is lower before contact.
     """
 
     noise: float = 0.20  # mean fraction of values lifted by one grey level in a frame
@@ -87,7 +97,7 @@ class TactileRenderer:
         self.w, self.h = frame_size(scale)
         self.rng = rng
         self.bank = bank
-        self.gel = _make_gel(self.w, self.h, scale, side, rng)
+        self.gel = _make_gel(self.w, self.h, scale, side, script.task, rng)
         self.tex_gx, self.tex_gy, self.period = _make_texture(scale, script.task, rng)
         self.phase = float(rng.uniform(0.0, 2 * np.pi))
         self._last = -1
@@ -96,8 +106,8 @@ class TactileRenderer:
         self.unit = 100.0 * scale / 8.0  # Sobel (ksize 3) gives 8x the slope per px; slopes are per 100 px
         t, spec = script.t, script.spec
         loaded = np.clip(script.contact / 0.2, 0.0, 1.0)
-        # Slip of the object's surface across the gel [px]: follows the stroke, plus a chatter of three
-        # incommensurate tones whose frame-to-frame step averages chatter_px.
+        # Slip of the object's surface across the gel [px]: follows the stroke (with stick-slip), plus a
+        # chatter of incommensurate tones whose frame-to-frame step averages about chatter_px.
         drift = np.cumsum(script.stroke_v * script.stick) * (CAL.slip_px * scale * spec.slide * 30.0 / 1000.0)
         amp = CAL.chatter_px * scale / (1.16 * np.sqrt(3.0))
         ch = sum(amp * np.sin(2 * np.pi * f * t + self.phase * (i + 1))
@@ -151,7 +161,7 @@ class TactileRenderer:
         dark = height * np.float32(-CAL.darken)
         delta = cv2.merge([sx + dark, sy + dark, cv2.addWeighted(sx, -0.7, sy, -0.7, 0.0) + dark])
         patch = cv2.add(g.shade[y0:y1, x0:x1], delta)
-        roi = cv2.convertScaleAbs(patch, alpha=1.0, beta=flick - 0.5)  # floor(patch + flick), saturated
+        roi: U8 = np.asarray(cv2.convertScaleAbs(patch, alpha=1.0, beta=flick - 0.5))  # floor(patch + flick)
         px, py = _displaced(g.markers, x0, y0, x1, y1, g.radius, cx, cy, ax, ay, shear, load)
         _draw_dots(roi, px - x0, py - y0, g.radius, g.ink)
         img[y0:y1, x0:x1] = roi
@@ -178,16 +188,16 @@ def _draw_dots(img: U8, xs: F64, ys: F64, radius: float, ink: tuple[float, float
 
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], sigma: float) -> F32:
     out = cv2.GaussianBlur(rng.normal(0.0, 1.0, shape).astype(np.float32), (0, 0), sigma)
-    return out / max(float(out.std()), 1e-6)
+    return np.asarray(out / max(float(out.std()), 1e-6), dtype=np.float32)
 
 
-def _make_gel(w: int, h: int, s: float, side: str, rng: np.random.Generator) -> _Gel:
+def _make_gel(w: int, h: int, s: float, side: str, task: str, rng: np.random.Generator) -> _Gel:
     left = side == "left"
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     u, v = xx / w - 0.5, yy / h - 0.5
     base = np.array([178.0, 184.0, 192.0] if left else [184.0, 181.0, 187.0]) + rng.uniform(-4, 4, 3)
     vignette = 1.0 - 0.35 * (u * u + 0.6 * v * v)
-    shade = np.empty((h, w, 3), np.float32)
+    shade: F32 = np.empty((h, w, 3), np.float32)
     # Side-lit gel: blue from one edge, red from the other, green from the top.
     shade[..., 0] = (base[0] + 22.0 * u) * vignette
     shade[..., 1] = (base[1] - 14.0 * v) * vignette
@@ -201,28 +211,31 @@ def _make_gel(w: int, h: int, s: float, side: str, rng: np.random.Generator) -> 
     radius = 4.2 * s
     ink = (52.0 + rng.uniform(-4, 4), 50.0 + rng.uniform(-4, 4), 58.0 + rng.uniform(-4, 4))
     shade = np.clip(shade, 0.0, 250.0)
-    levels = []
+    levels: list[U8] = []
     for k in range(FLICKER_LEVELS):
-        lv = cv2.convertScaleAbs(shade, alpha=1.0, beta=k / FLICKER_LEVELS - 0.5)
+        lv: U8 = np.asarray(cv2.convertScaleAbs(shade, alpha=1.0, beta=k / FLICKER_LEVELS - 0.5))
         _draw_dots(lv, markers[:, 0], markers[:, 1], radius, ink)
         levels.append(lv)
     centre = (w * rng.uniform(0.42, 0.58), h * rng.uniform(0.42, 0.58))
-    axes = (w * rng.uniform(0.26, 0.32), h * rng.uniform(0.24, 0.30))
+    _, _, fx, fy = _SURFACE[task]
+    axes = (w * fx * rng.uniform(0.26, 0.32), h * fy * rng.uniform(0.24, 0.30))
     return _Gel(shade=shade, levels=levels, markers=markers, radius=radius, ink=ink, centre=centre, axes=axes,
                 load=1.0 if left else float(rng.uniform(0.85, 0.95)), mirror=1.0 if left else -1.0)
 
 
-# Correlation length [px at scale 1] and anisotropy (x stretch) of each object's surface relief.
-_RELIEF: dict[str, tuple[float, float]] = {
-    "peel-cucumber": (8.0, 1.0), "cut-banana": (6.0, 3.0), "insert-usb": (2.0, 6.0),
-    "play-mahjong": (8.0, 1.0), "pick-baguette": (4.0, 1.5), "clean-whiteboard": (1.5, 1.0),
+# Per object: correlation length [px at scale 1] and x stretch of the surface relief, and the footprint's
+# size relative to the cucumber's (x, y): a USB plug is small, a tile or an eraser flat and wide.
+_SURFACE: dict[str, tuple[float, float, float, float]] = {
+    "peel-cucumber": (8.0, 1.0, 1.0, 1.0), "cut-banana": (6.0, 3.0, 0.8, 1.1),
+    "insert-usb": (2.0, 6.0, 0.45, 0.35), "play-mahjong": (8.0, 1.0, 0.9, 0.6),
+    "pick-baguette": (4.0, 1.5, 1.15, 1.1), "clean-whiteboard": (1.5, 1.0, 1.2, 1.25),
 }
 
 
 def _make_texture(s: float, task: str, rng: np.random.Generator) -> tuple[F32, F32, int]:
     """Slopes (x, y) of a periodic surface relief, tiled twice so any window inside wraps seamlessly."""
     n = max(32, round(TEX_PERIOD * s))
-    corr, stretch = _RELIEF[task]
+    corr, stretch, _, _ = _SURFACE[task]
     f = np.fft.fftfreq(n)
     fy, fx = np.meshgrid(f, f, indexing="ij")
     sig = max(corr * s, 0.7)

@@ -48,7 +48,7 @@ def stream_times(clock: DeviceClock, seconds: float, start_ns: int, drop_rate: f
     capture = first + np.arange(n) * period + rng.normal(0.0, clock.jitter_s, n)
     capture = np.clip(capture, 0.0, seconds)
     latency = rng.uniform(*clock.latency_ms) * 1e-3 + rng.exponential(clock.latency_tail_ms * 1e-3, n)
-    keep = np.ones(n, dtype=bool)
+    keep: npt.NDArray[np.bool_] = np.ones(n, dtype=bool)
     if clock.droppable and drop_rate > 0:
         keep = rng.random(n) >= drop_rate
         keep[0] = True  # a stream always shows up

@@ -191,7 +191,7 @@ def write_folder(path: Path, recs: Iterable[Record], compressed: bool) -> None:
     table = pd.DataFrame(robot)
     # The gripper reports at its own rate; the table holds its latest width at each robot sample.
     g = np.array(widths) if widths else np.zeros((1, 2))
-    table.insert(16, "gripper_width", np.interp(table["timestamp_ns"], g[:, 0], g[:, 1]))
+    table["gripper_width"] = np.interp(table["timestamp_ns"].to_numpy(np.float64), g[:, 0], g[:, 1])
     table.to_parquet(path / "robot_state.parquet", index=False)
     cols = ["timestamp_ns", "x", "y", "z", "roll", "pitch", "yaw", "button_0", "button_1"]
     sm = pd.DataFrame(mouse, columns=cols)
@@ -201,7 +201,7 @@ def write_folder(path: Path, recs: Iterable[Record], compressed: bool) -> None:
 
 def _robot_row(rec: Record) -> dict[str, Any]:
     f = rec.data
-    row: dict[str, Any] = {"timestamp_ns": rec.log_ns, "header_ns": rec.header_ns}
+    row: dict[str, Any] = {"timestamp_ns": rec.log_ns}  # the columns of schemas/folder-format.md only
     row.update({f"q_{i + 1}": float(v) for i, v in enumerate(f.q)})
     row.update({f"dq_{i + 1}": float(v) for i, v in enumerate(f.dq)})
     ee = f.o_t_ee.reshape(4, 4, order="F")  # back to the row-major matrix the folder format stores

@@ -1,0 +1,3 @@
+from tactool.cli import main
+
+main()

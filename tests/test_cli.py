@@ -1,0 +1,103 @@
+"""The command line as a user meets it: exit codes, one-line errors, --json, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from tactool.cli import app
+
+runner = CliRunner()
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    """The installed entry point in a fresh process, so stderr is exactly what a user sees."""
+    return subprocess.run([sys.executable, "-m", "tactool", *args], capture_output=True, text=True, check=False)
+
+
+def test_help_lists_commands() -> None:
+    res = runner.invoke(app, ["--help"])
+    assert res.exit_code == 0
+    for cmd in ("synth", "convert", "inspect", "demo"):
+        assert cmd in res.output
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("cli") / "logs"
+    res = runner.invoke(app, ["synth", str(d), "--format", "rosbag1", "--episodes", "2", "--seconds", "1.5",
+                              "--scale", "0.25", "--quiet"])
+    assert res.exit_code == 0, res.output
+    return d
+
+
+def test_inspect_log_json(logs: Path) -> None:
+    res = runner.invoke(app, ["inspect", str(logs / "episode_000000.bag"), "--json"])
+    assert res.exit_code == 0, res.output
+    rep = json.loads(res.stdout)
+    assert rep["format"] == "rosbag1"
+    names = {t["name"] for t in rep["topics"]}
+    assert "/xense/left/rectify" in names
+    assert rep["mapping"]["roles"]["tactile_left"] == "/xense/left/rectify"
+
+
+def test_suggest_mapping_round_trips(logs: Path, tmp_path: Path) -> None:
+    mp = tmp_path / "rig.yaml"
+    res = runner.invoke(app, ["inspect", str(logs / "episode_000000.bag"), "--suggest-mapping", str(mp)])
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "ds"
+    res = runner.invoke(app, ["convert", str(logs / "episode_000000.bag"), "--out", str(out), "--mapping", str(mp),
+                              "--task", "peel it", "--json", "--quiet"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads(res.stdout)
+    assert summary["episodes"] == 1 and summary["rejected"] == []
+    res = runner.invoke(app, ["inspect", str(out), "--json"])
+    info = json.loads(res.stdout)
+    assert info["tasks"] == ["peel it"] and info["episodes"] == 1
+    assert 0 < info["gate"]["rho_median"] < 0.05
+
+
+def test_convert_errors_are_one_line(logs: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "garbage.bag"
+    bad.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 100)
+    out = tmp_path / "ds"
+    p = _run("convert", str(logs), str(bad), "--out", str(out), "--quiet")
+    assert p.returncode == 1
+    assert "Traceback" not in p.stderr and "torchcodec" not in p.stderr
+    assert "garbage.bag" in p.stderr and "1 log(s) rejected" in p.stderr
+    assert "wrote 2 episode(s)" in p.stdout
+    # an existing dataset is not touched without --overwrite
+    p = _run("convert", str(logs), "--out", str(out))
+    assert p.returncode == 1 and "already exists" in p.stderr and "Traceback" not in p.stderr
+    p = _run("inspect", str(tmp_path / "nope.bag"))
+    assert p.returncode == 1 and "nope.bag" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_bad_mapping_file_names_key(logs: Path, tmp_path: Path) -> None:
+    mp = tmp_path / "bad.yaml"
+    mp.write_text("version: 1\nroles:\n  tactile_lft: /xense/left/rectify\n")
+    p = _run("convert", str(logs), "--out", str(tmp_path / "ds"), "--mapping", str(mp), "--quiet")
+    assert p.returncode == 1
+    assert "tactile_lft" in p.stderr and "tactile_left" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_demo(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    p = _run("demo", "--out", str(out), "--episodes", "2", "--seconds", "1.5", "--scale", "0.25", "--json",
+             "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == ""  # a clean terminal: no library chatter
+    rep = json.loads(p.stdout)
+    assert rep["episodes"] == 2 and Path(rep["dataset"]).is_dir()
+    p = _run("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
+    assert p.returncode == 0, p.stderr
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "keep.txt").write_text("x")
+    p = _run("demo", "--out", str(other))
+    assert p.returncode == 1 and (other / "keep.txt").exists()
