@@ -68,6 +68,7 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
     rho_all = np.asarray(hf["observation.contact.rho"], dtype=np.float64).reshape(-1)
     gate_all = np.asarray(hf["observation.contact.gate"], dtype=np.float64).reshape(-1)
     state_all = np.asarray(hf["observation.state"], dtype=np.float64)
+    action_all = np.asarray(hf["action"], dtype=np.float64)
     for e, log in enumerate(logs):
         meta = json.loads((out / "meta" / "tactool" / "episodes" / f"episode_{e:06d}.json").read_text())
         n = meta["length"]
@@ -86,11 +87,28 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
         qv = np.stack([q for _, q in raw[rawlog.FRANKA]])
         q_ref = np.stack([np.interp(grid, qt, qv[:, j]) for j in range(7)], axis=1)
         np.testing.assert_allclose(state_all[ep_idx == e][:, :7], q_ref, atol=1e-5)
+        # ee-next: the action is the next frame's end-effector pose (the last frame holds its own)
+        st = state_all[ep_idx == e]
+        act = action_all[ep_idx == e]
+        np.testing.assert_allclose(act[:-1, :6], st[1:, 8:14], atol=1e-6)
+        np.testing.assert_allclose(act[-1, :6], st[-1, 8:14], atol=1e-6)
+        assert set(np.unique(act[:, 6])) <= {0.0, 1.0}  # latched gripper command from the buttons
 
     man = json.loads((out / "meta" / "tactool" / "manifest.json").read_text())
     assert [s["episode_index"] for s in man["sources"]] == [0, 1]
     assert all(len(s["sha256"]) == 64 and s["size_bytes"] > 0 for s in man["sources"])
     assert man["gate"]["params"]["m"] == 0.002
+
+
+def test_compressed_cameras(tmp_path: Path) -> None:
+    logs = write_logs(tmp_path / "logs", SynthConfig(format="rosbag2-mcap", episodes=1, seconds=1.0, scale=0.25,
+                                                     compressed=True))
+    res = convert(logs, tmp_path / "ds", ConvertOptions())
+    assert res.rejected == []
+    ep = res.episodes[0]
+    assert ep["streams"]["third_person"]["msgtype"] == "sensor_msgs/msg/CompressedImage"
+    ds = open_dataset(tmp_path / "ds")
+    assert ds[ep["length"] - 1]["observation.images.third_person"].shape == (3, 120, 160)
 
 
 def test_lossless_tactile_storage(tmp_path: Path) -> None:
