@@ -4,6 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+MAX_REASON = 400
+
+
+def one_line(text: str, limit: int = MAX_REASON) -> str:
+    """Third-party messages can span lines (a whole message definition); errors are shown as one line."""
+    flat = " ".join(text.split())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
+
 
 class TactoolError(Exception):
     """Base of every error tactool raises on purpose; the CLI prints its message as one line."""
@@ -15,6 +23,7 @@ class SourceError(TactoolError):
     def __init__(self, path: Path | str, reason: str, *, topic: str | None = None,
                  index: int | None = None, time_ns: int | None = None) -> None:
         self.path = Path(path)
+        reason = one_line(reason)
         self.reason = reason
         self.topic = topic
         self.index = index

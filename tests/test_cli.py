@@ -101,3 +101,14 @@ def test_demo(tmp_path: Path) -> None:
     (other / "keep.txt").write_text("x")
     p = _run("demo", "--out", str(other))
     assert p.returncode == 1 and (other / "keep.txt").exists()
+
+
+def test_refdata_errors_are_single_lines(refdata: Path) -> None:
+    """A third-party message that spans lines (a whole message definition) still reads as one line."""
+    bag = refdata / "ros2_rosbag2" / "rosbag2_tests" / "resources" / "mcap" / "bag_with_topics_and_service_events"
+    if not bag.exists():
+        pytest.skip("bag not in this refdata")
+    p = _run("inspect", str(bag))
+    assert p.returncode == 1 and "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "bag_with_topics_and_service_events" in lines[0]

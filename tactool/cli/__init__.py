@@ -37,7 +37,7 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for
 
 
 def main() -> None:
-    from tactool.errors import TactoolError
+    from tactool.errors import TactoolError, one_line
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tactool never reaches a model hub
     try:
@@ -45,9 +45,11 @@ def main() -> None:
     except TactoolError as err:
         if os.environ.get("TACTOOL_DEBUG"):
             traceback.print_exc()
+        from rich.markup import escape
+
         from tactool.cli.common import err_console
 
-        err_console.print(f"[red]error:[/red] {err}", soft_wrap=True)
+        err_console.print(f"[red]error:[/red] {escape(one_line(str(err), 2000))}")
         sys.exit(1)
     except KeyboardInterrupt:
         sys.exit(130)

@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-console = Console(highlight=False)
-err_console = Console(stderr=True, highlight=False)
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def print_json(obj: Any) -> None:
@@ -23,6 +24,15 @@ def print_json(obj: Any) -> None:
 def progress_bar(quiet: bool) -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     console=err_console, disable=quiet, transient=False)
+
+
+def preload_lerobot(quiet: bool) -> None:
+    """Import lerobot (and torch) before the progress bars start, so the first bar measures conversion."""
+    if quiet:
+        import lerobot.datasets.lerobot_dataset
+        return
+    with err_console.status("loading lerobot"):
+        import lerobot.datasets.lerobot_dataset  # noqa: F401
 
 
 class ConvertProgress:
@@ -41,5 +51,5 @@ class ConvertProgress:
 
     def log_finished(self, path: Path, error: str | None) -> None:
         if error is not None:
-            err_console.print(f"[red]rejected[/red] {error}", soft_wrap=True)
+            err_console.print(f"[red]rejected[/red] {escape(error)}")
         self.task = None

@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 
-from tactool.cli.common import ConvertProgress, console, err_console, print_json, progress_bar
+from tactool.cli.common import ConvertProgress, console, err_console, preload_lerobot, print_json, progress_bar
 
 
 def convert(
@@ -70,6 +71,7 @@ def convert(
         writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,  # type: ignore[arg-type]
                              gate_resize=gate_resize, overwrite=overwrite),
     )
+    preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
         res = run(found, out, opts, ConvertProgress(bar))
     summary = {
@@ -87,6 +89,6 @@ def convert(
         if res.rejected:
             err_console.print(f"[red]{len(res.rejected)} log(s) rejected:[/red]")
             for r in res.rejected:
-                err_console.print(f"  {r['error']}", soft_wrap=True)
+                err_console.print(f"  {escape(r['error'])}")
     if res.rejected or res.out is None:
         raise typer.Exit(1)

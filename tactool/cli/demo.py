@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from tactool.cli.common import ConvertProgress, console, print_json, progress_bar
+from tactool.cli.common import ConvertProgress, console, preload_lerobot, print_json, progress_bar
 
 MARKER = ".tactool-demo"
 
@@ -41,6 +41,7 @@ def demo(
     out.mkdir(parents=True, exist_ok=True)
     (out / MARKER).write_text("outputs of `tactool demo`; safe to delete\n")
     logs_dir, ds_dir = out / "logs", out / "dataset"
+    preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
         t = bar.add_task("synth", total=episodes)
         logs = write_logs(logs_dir, SynthConfig(format=fmt, episodes=episodes, seconds=seconds, task="mixed",

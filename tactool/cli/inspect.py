@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from tactool.cli.common import console, print_json
@@ -55,12 +56,12 @@ def inspect(
 
 
 def _show_log(r: dict[str, Any]) -> None:
-    console.print(f"[bold]{r.get('path')}[/bold]  {r.get('format')}  {r.get('duration_s', 0):.2f} s  "
+    console.print(f"[bold]{escape(str(r.get('path')))}[/bold]  {r.get('format')}  {r.get('duration_s', 0):.2f} s  "
                   f"{r.get('size_bytes', 0) / 1e6:.1f} MB")
     t = Table("topic", "type", "count", "rate Hz")
     for tp in r.get("topics", []):
         rate = tp.get("rate_hz")
-        t.add_row(tp["name"], tp["msgtype"], str(tp["count"]), "" if rate is None else f"{rate:.1f}")
+        t.add_row(escape(tp["name"]), tp["msgtype"], str(tp["count"]), "" if rate is None else f"{rate:.1f}")
     console.print(t)
     mp = r.get("mapping")
     if isinstance(mp, dict) and mp.get("roles"):
@@ -69,13 +70,13 @@ def _show_log(r: dict[str, Any]) -> None:
             m.add_row(role, topic)
         console.print(m)
     if r.get("mapping_error"):
-        console.print(f"[yellow]mapping:[/yellow] {r['mapping_error']}")
+        console.print(f"[yellow]mapping:[/yellow] {escape(str(r['mapping_error']))}")
     if r.get("suggested_mapping_file"):
         console.print(f"starter mapping written to {r['suggested_mapping_file']}")
 
 
 def _show_dataset(s: dict[str, Any]) -> None:
-    console.print(f"[bold]{s['path']}[/bold]  LeRobot {s['codebase_version']}  robot {s['robot_type']}  "
+    console.print(f"[bold]{escape(s['path'])}[/bold]  LeRobot {s['codebase_version']}  robot {s['robot_type']}  "
                   f"{s['fps']} fps")
     console.print(f"{s['episodes']} episodes, {s['frames']} frames, {s['duration_s']:.1f} s")
     t = Table("feature", "dtype", "shape")
@@ -83,7 +84,7 @@ def _show_dataset(s: dict[str, Any]) -> None:
         t.add_row(k, str(f["dtype"]), str(tuple(f["shape"]) if f["shape"] else ""))
     console.print(t)
     if s["tasks"]:
-        console.print("tasks: " + "; ".join(s["tasks"]))
+        console.print("tasks: " + escape("; ".join(s["tasks"])))
     g = s.get("gate")
     if g:
         console.print(f"gate: rho median {g['rho_median']:.2e}, p90 {g['rho_p90']:.2e}, mean {g['rho_mean']:.2e}; "
