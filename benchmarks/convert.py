@@ -102,7 +102,7 @@ def main() -> None:
         rtf = a.seconds / tac["seconds"]
         share = 100 * tac["gate_seconds"] / tac["seconds"]
         print(f"tactool convert:        {tac['seconds']:7.2f} s   real-time factor {rtf:.2f}x   "
-              f"peak RSS {tac['peak_rss'] / 2**20:7.0f} MiB   gate share {share:.2f}% (target < 3%)")
+              f"peak RSS {tac['peak_rss'] / 2**20:7.0f} MiB   gate share {share:.2f}% of it, in CPU time (target < 3%)")
         if not a.skip_baseline:
             base = run_child("lerobot", log, tmp / "ds_lerobot")
             print(f"lerobot default writer: {base['seconds']:5.2f} s   (frames already decoded in memory)   "

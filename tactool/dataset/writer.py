@@ -145,9 +145,11 @@ class DatasetWriter:
             for k, fr in enumerate(frames):
                 if k == 0:
                     self._ensure_features(ep, fr)
-                t0 = time.perf_counter()
+                # CPU time of this thread: wall time here would count waits for the GIL, which the video
+                # encoder threads hold in turn, as gate time.
+                t0 = time.thread_time()
                 dl, dr, r, g = gate.step(fr.get("tactile_left"), fr.get("tactile_right"))
-                self.gate_seconds += time.perf_counter() - t0
+                self.gate_seconds += time.thread_time() - t0
                 delta[k] = (dl, dr)
                 rho[k] = r
                 frame: dict[str, Any] = {FEATURE_KEY[role]: img for role, img in fr.items()}
