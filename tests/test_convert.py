@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import av
+import jsonschema
 import numpy as np
 import pytest
 
@@ -30,6 +31,10 @@ def _convert(tmp_path: Path, fmt: str, episodes: int = 2, seconds: float = 2.0, 
     res = convert(logs, out, ConvertOptions(writer=WriterOptions(**writer)))  # type: ignore[arg-type]
     assert res.rejected == [] and res.out == out
     return out
+
+
+def _schema(name: str) -> dict[str, object]:
+    return dict(json.loads((Path(__file__).resolve().parents[1] / "schemas" / f"{name}.schema.json").read_text()))
 
 
 def _video_frames(path: Path) -> int:
@@ -95,6 +100,9 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
         assert set(np.unique(act[:, 6])) <= {0.0, 1.0}  # latched gripper command from the buttons
 
     man = json.loads((out / "meta" / "tactool" / "manifest.json").read_text())
+    jsonschema.validate(man, _schema("manifest"))
+    for f in sorted((out / "meta" / "tactool" / "episodes").glob("*.json")):
+        jsonschema.validate(json.loads(f.read_text()), _schema("episode"))
     assert [s["episode_index"] for s in man["sources"]] == [0, 1]
     assert all(len(s["sha256"]) == 64 and s["size_bytes"] > 0 for s in man["sources"])
     assert man["gate"]["params"]["m"] == 0.002

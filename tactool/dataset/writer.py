@@ -109,16 +109,23 @@ class DatasetWriter:
         self.features: dict[str, dict[str, Any]] | None = None
         self.sources: list[dict[str, Any]] = []
         self._hashes: list[Future[tuple[int, str]]] = []
+        self._rgb = self._encoder_config()
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
         self.gate_seconds = 0.0
 
-    def _create(self, features: dict[str, dict[str, Any]]) -> None:
+    def _encoder_config(self) -> Any:
+        """lerobot's RGB encoder settings with the chosen codec; a bad codec fails here, before any log."""
         from lerobot.configs.video import RGBEncoderConfig, rgb_encoder_defaults
 
         enc = rgb_encoder_defaults()
-        rgb = RGBEncoderConfig(vcodec=self.opts.vcodec, pix_fmt=enc.pix_fmt, g=enc.g,
-                               crf=enc.crf if self.opts.crf is None else self.opts.crf,
-                               preset=enc.preset if self.opts.vcodec == enc.vcodec else None)
+        try:
+            return RGBEncoderConfig(vcodec=self.opts.vcodec, pix_fmt=enc.pix_fmt, g=enc.g,
+                                    crf=enc.crf if self.opts.crf is None else self.opts.crf,
+                                    preset=enc.preset if self.opts.vcodec == enc.vcodec else None)
+        except ValueError as err:
+            raise DatasetError(f"--vcodec {self.opts.vcodec}: {err}") from err
+
+    def _create(self, features: dict[str, dict[str, Any]]) -> None:
         lerobot_compat.quiet_encoders()
         n_videos = sum(1 for f in features.values() if f["dtype"] == "video")
         # All videos encode at once, one encoder each: sharing the cores among them beats every encoder
@@ -128,7 +135,7 @@ class DatasetWriter:
         self.ds = cls.create(
             repo_id=f"local/{self.out.name}", fps=FPS, features=features, root=self.staging,
             robot_type=ROBOT_TYPE, use_videos=True, video_backend=lerobot_compat.video_backend(),
-            rgb_encoder=rgb, streaming_encoding=True, encoder_threads=threads,
+            rgb_encoder=self._rgb, streaming_encoding=True, encoder_threads=threads,
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
         )
         self.features = features
