@@ -146,8 +146,8 @@ class DatasetWriter:
         gate = GateState(self.opts.gate, self.opts.gate_resize)
         rho = np.zeros(ep.length)
         delta = np.zeros((ep.length, 2))
-        k = 0
         started = time.perf_counter()
+        digest = self._pool.submit(sha256_of, ep.source_path)  # overlaps with this episode's encoding
         try:
             for k, fr in enumerate(frames):
                 if k == 0:
@@ -182,7 +182,7 @@ class DatasetWriter:
             raise
         record = self._episode_record(ep, index, rho, delta, time.perf_counter() - started)
         write_json(self.staging / EPISODE_META.format(index=index), record)
-        self._hashes.append(self._pool.submit(sha256_of, ep.source_path))
+        self._hashes.append(digest)
         self.sources.append({"path": str(ep.source_path), "format": ep.source_format, "episode_index": index,
                              "mapping": ep.mapping})
         return record
@@ -238,7 +238,11 @@ class DatasetWriter:
             raise TactoolError("no episode was converted; nothing written")
         self.ds.finalize()
         for src, fut in zip(self.sources, self._hashes, strict=True):
-            src["size_bytes"], src["sha256"] = fut.result()
+            try:
+                src["size_bytes"], src["sha256"] = fut.result()
+            except OSError as err:
+                self.abort()
+                raise DatasetError(f"{src['path']}: cannot read it for its sha256: {err}") from err
         self._pool.shutdown()
         manifest = {
             "tactool_version": tactool.__version__,
