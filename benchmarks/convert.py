@@ -6,8 +6,9 @@ tactile views, default AV1. Both sides write the same frames with the same codec
   - lerobot: the same frames, already decoded in memory, through LeRobotDataset.add_frame / save_episode
     with lerobot's defaults (PNG staging, then encoding). Its reading time is not counted.
 Importing lerobot and torch happens before either clock starts.
-Each side runs in its own process so peak RSS is its own. A 60 s episode checks that tactool's memory does
-not grow with episode length.
+A third run times AV1 encoding alone on the same frames, the floor under both writers, so the ratio can be
+read against its ceiling. Each side runs in its own process so peak RSS is its own. A 60 s episode checks
+that tactool's memory does not grow with episode length.
 
 usage: python benchmarks/convert.py [--seconds 20] [--long 60] [--format mcap] [--skip-baseline]
 """
@@ -35,6 +36,45 @@ if mode == "tactool":
     dt = time.perf_counter() - t0
     assert not res.rejected, res.rejected
     extra = {"gate_seconds": res.gate_seconds, "frames": res.frames}
+elif mode == "encode":
+    # The floor: only AV1 encoding of the same frames, all videos at once, with the same codec settings
+    # and thread split as tactool (the frames are decoded into memory first, outside the clock).
+    import os, threading
+    from fractions import Fraction
+    import av
+    from lerobot.configs.video import rgb_encoder_defaults
+    from tactool.ingest import build_episode, iter_frames
+    from tactool.mapping import resolve
+    from tactool.sources import open_log
+    from tactool.sync import SyncSettings
+    with open_log(log) as src:
+        ep = build_episode(src, resolve(src.topics(), log, None).to_dict(), "bench", SyncSettings())
+        frames = list(iter_frames(src, ep))
+    enc = rgb_encoder_defaults()
+    roles = list(frames[0])
+    lp = max(1, (os.cpu_count() or 1) // len(roles))
+    out.mkdir(parents=True)
+    def encode(role):
+        with av.open(str(out / f"{role}.mp4"), "w") as c:
+            st = c.add_stream(enc.vcodec, 30, options=enc.get_codec_options(lp, as_strings=True))
+            st.pix_fmt = enc.pix_fmt
+            st.height, st.width = frames[0][role].shape[:2]
+            st.time_base = Fraction(1, 30)
+            for i, fr in enumerate(frames):
+                vf = av.VideoFrame.from_ndarray(fr[role], format="rgb24")
+                vf.pts = i
+                for p in st.encode(vf):
+                    c.mux(p)
+            for p in st.encode():
+                c.mux(p)
+    t0 = time.perf_counter()
+    ths = [threading.Thread(target=encode, args=(r,)) for r in roles]
+    for th in ths:
+        th.start()
+    for th in ths:
+        th.join()
+    dt = time.perf_counter() - t0
+    extra = {"frames": len(frames)}
 else:
     import numpy as np
     from tactool.dataset import lerobot_compat
@@ -104,10 +144,14 @@ def main() -> None:
         print(f"tactool convert:        {tac['seconds']:7.2f} s   real-time factor {rtf:.2f}x   "
               f"peak RSS {tac['peak_rss'] / 2**20:7.0f} MiB   gate share {share:.2f}% of it, in CPU time (target < 3%)")
         if not a.skip_baseline:
+            floor = run_child("encode", log, tmp / "encode_only")
+            print(f"AV1 encoding alone:     {floor['seconds']:7.2f} s   (the same frames from memory, all videos at "
+                  f"once: the floor for both writers)")
             base = run_child("lerobot", log, tmp / "ds_lerobot")
             print(f"lerobot default writer: {base['seconds']:5.2f} s   (frames already decoded in memory)   "
                   f"peak RSS {base['peak_rss'] / 2**20:7.0f} MiB")
-            print(f"ratio lerobot / tactool: {base['seconds'] / tac['seconds']:.2f}x  (target >= 4x)")
+            print(f"ratio lerobot / tactool: {base['seconds'] / tac['seconds']:.2f}x  (target >= 4x; at most "
+                  f"{base['seconds'] / floor['seconds']:.2f}x with encoding alone as tactool's time)")
         if a.long > 0:
             long_log = synth(tmp, a.format, a.long, "long")
             lng = run_child("tactool", long_log, tmp / "ds_long")
