@@ -256,6 +256,9 @@ def _action(mode: ActionMode, q: npt.NDArray[np.float64], pos: npt.NDArray[np.fl
 def iter_frames(src: LogSource, ep: Episode) -> Iterator[dict[str, npt.NDArray[np.uint8]]]:
     """Pass 2: {role: RGB frame} for each grid frame in order; each used message is decoded once."""
     n = ep.length
+    if not ep.images:  # a log of proprioception only: rows without pictures
+        yield from ({} for _ in range(n))
+        return
     wanted: dict[str, dict[int, list[int]]] = {}
     for role, plan in ep.images.items():
         w: dict[int, list[int]] = {}

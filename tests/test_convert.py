@@ -164,3 +164,41 @@ def test_all_bad_writes_nothing(tmp_path: Path) -> None:
     res = convert([bad], tmp_path / "ds", ConvertOptions())
     assert res.out is None and len(res.rejected) == 1 and "empty.mcap" in res.rejected[0]["error"]
     assert not (tmp_path / "ds").exists() and not list(tmp_path.glob(".ds*"))
+
+
+def test_proprioception_only_log(tmp_path: Path) -> None:
+    """A log with joint states and nothing else becomes a dataset of state and action rows, no videos."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from tactool.kinematics import Q_HOME, panda_fk
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    js = store.types["sensor_msgs/msg/JointState"]
+    hdr = store.types["std_msgs/msg/Header"]
+    tm = store.types["builtin_interfaces/msg/Time"]
+    bag = tmp_path / "arm.bag"
+    t0 = 1_700_000_000 * 10**9
+    qs = []
+    with Writer(bag) as w:
+        conn = w.add_connection("/joint_states", js.__msgtype__, typestore=store)
+        for i in range(100):  # 100 Hz for 1 s
+            t = t0 + i * 10_000_000
+            q = Q_HOME + 0.002 * i
+            qs.append((t, q))
+            msg = js(header=hdr(seq=i, stamp=tm(sec=t // 10**9, nanosec=t % 10**9), frame_id=""),
+                     name=[f"panda_joint{j}" for j in range(1, 8)], position=q, velocity=np.zeros(7),
+                     effort=np.zeros(7))
+            w.write(conn, t, store.serialize_ros1(msg, js.__msgtype__))
+    res = convert([bag], tmp_path / "ds", ConvertOptions())
+    assert res.rejected == [] and res.frames == 30
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.meta.video_keys == [] and ds.meta.total_frames == 30
+    st = np.asarray(ds.hf_dataset.with_format("numpy")["observation.state"], dtype=np.float64)
+    meta = res.episodes[0]
+    grid = meta["grid_start_ns"] + (np.arange(30, dtype=np.int64) * 1_000_000_000) // 30
+    t = np.array([x for x, _ in qs])
+    q_ref = np.stack([np.interp(grid, t, np.stack([q for _, q in qs])[:, j]) for j in range(7)], axis=1)
+    np.testing.assert_allclose(st[:, :7], q_ref, atol=1e-5)
+    np.testing.assert_allclose(st[0, 8:11], panda_fk(q_ref[0])[:3, 3], atol=1e-5)  # pose by forward kinematics
+    assert "end-effector pose from Panda forward kinematics" in meta["notes"]
