@@ -3,7 +3,6 @@ good ones still convert."""
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,17 +45,17 @@ class Progress(Protocol):
     def log_finished(self, path: Path, error: str | None) -> None: ...
 
 
+def _episode_json(src: LogSource) -> dict[str, Any]:
+    """The folder format's episode.json, as its source parsed it ({} for other formats)."""
+    meta = getattr(src, "episode", None)
+    return dict(meta) if isinstance(meta, dict) else {}
+
+
 def _log_task(src: LogSource) -> str | None:
     """The task text a log carries: episode.json of a folder, or a std_msgs/String topic such as /task."""
     if src.format == "folder":
-        meta = src.path / "episode.json"
-        if meta.is_file():
-            try:
-                task = json.loads(meta.read_text(encoding="utf-8")).get("task")
-            except (ValueError, UnicodeDecodeError) as err:
-                raise TactoolError(f"{meta}: not valid UTF-8 JSON: {err}") from err
-            return str(task) if task else None
-        return None
+        task = _episode_json(src).get("task")
+        return str(task) if task else None
     names = {t.name: t.msgtype for t in src.topics()}
     for topic in TASK_TOPICS:
         if names.get(topic, "").endswith("String"):
@@ -66,10 +65,8 @@ def _log_task(src: LogSource) -> str | None:
 
 
 def _episode_meta(src: LogSource) -> dict[str, Any]:
-    if src.format == "folder" and (src.path / "episode.json").is_file():
-        meta = json.loads((src.path / "episode.json").read_text(encoding="utf-8"))
-        return {k: meta.get(k) for k in ("operator", "success", "notes") if k in meta}
-    return {}
+    meta = _episode_json(src)
+    return {k: meta[k] for k in ("operator", "success", "notes") if k in meta}
 
 
 def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progress | None = None) -> ConvertResult:

@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from typing import Final
 
-Role = str  # one of ALL_ROLES
-
-IMAGE_ROLES: Final[tuple[Role, ...]] = ("third_person", "wrist", "tactile_left", "tactile_right")
-CAMERA_ROLES: Final[tuple[Role, ...]] = ("third_person", "wrist")
-TACTILE_ROLES: Final[tuple[Role, ...]] = ("tactile_left", "tactile_right")
-LOWDIM_ROLES: Final[tuple[Role, ...]] = ("robot_state", "joint_states", "gripper", "spacemouse_twist",
+IMAGE_ROLES: Final[tuple[str, ...]] = ("third_person", "wrist", "tactile_left", "tactile_right")
+TACTILE_ROLES: Final[tuple[str, ...]] = ("tactile_left", "tactile_right")
+LOWDIM_ROLES: Final[tuple[str, ...]] = ("robot_state", "joint_states", "gripper", "spacemouse_twist",
                                          "spacemouse_joy")
-ALL_ROLES: Final[tuple[Role, ...]] = IMAGE_ROLES + LOWDIM_ROLES
+ALL_ROLES: Final[tuple[str, ...]] = IMAGE_ROLES + LOWDIM_ROLES
 
 FEATURE_KEY: Final[dict[str, str]] = {
     "third_person": "observation.images.third_person",

@@ -16,9 +16,9 @@ err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 
 def print_json(obj: Any) -> None:
-    from tactool.dataset.writer import _jsonable
+    from tactool.dataset.writer import jsonable
 
-    sys.stdout.write(json.dumps(_jsonable(obj), indent=2) + "\n")
+    sys.stdout.write(json.dumps(jsonable(obj), indent=2) + "\n")
 
 
 def progress_bar(quiet: bool) -> Progress:

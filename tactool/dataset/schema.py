@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from tactool.episode import SPACEMOUSE_NAMES, STATE_NAMES
-from tactool.roles import FEATURE_KEY, FPS, TACTILE_ROLES
+from tactool.roles import FEATURE_KEY, TACTILE_ROLES
 
 TactileStorage = Literal["video", "image"]
 
@@ -19,7 +19,6 @@ SPACEMOUSE = "teleop.spacemouse"
 TACTOOL_META = "meta/tactool"
 MANIFEST = f"{TACTOOL_META}/manifest.json"
 EPISODE_META = f"{TACTOOL_META}/episodes/episode_{{index:06d}}.json"
-__all__ = ["FPS"]
 
 
 def build_features(image_shapes: dict[str, tuple[int, int, int]], action_names: tuple[str, ...],

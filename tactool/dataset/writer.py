@@ -39,7 +39,7 @@ from tactool.dataset.schema import (
 )
 from tactool.episode import STATE_NAMES, Episode
 from tactool.errors import DatasetError, TactoolError
-from tactool.gate import GateParams, GateState
+from tactool.gate import GateParams, GateState, gate
 from tactool.roles import FEATURE_KEY, FPS, IMAGE_ROLES
 from tactool.sync import SyncSettings
 
@@ -70,13 +70,14 @@ def sha256_of(path: Path) -> tuple[int, str]:
     return size, h.hexdigest()
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """numpy arrays/scalars and paths -> plain JSON values, recursively."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        return jsonable(x.tolist())
     if isinstance(x, np.generic):
         return x.item()
     if isinstance(x, Path):
@@ -87,7 +88,7 @@ def _jsonable(x: Any) -> Any:
 def write_json(path: Path, obj: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(obj), indent=1, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n")
     tmp.replace(path)
 
 
@@ -143,7 +144,7 @@ class DatasetWriter:
     def write_episode(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
                       on_frame: Callable[[int], None] | None = None) -> dict[str, Any]:
         """Stream one episode into the dataset; on any error nothing of it remains."""
-        gate = GateState(self.opts.gate, self.opts.gate_resize)
+        gate_state = GateState(self.opts.gate, self.opts.gate_resize)
         rho = np.zeros(ep.length)
         delta = np.zeros((ep.length, 2))
         started = time.perf_counter()
@@ -155,7 +156,7 @@ class DatasetWriter:
                 # CPU time of this thread: wall time here would count waits for the GIL, which the video
                 # encoder threads hold in turn, as gate time.
                 t0 = time.thread_time()
-                dl, dr, r, g = gate.step(fr.get("tactile_left"), fr.get("tactile_right"))
+                dl, dr, r, g = gate_state.step(fr.get("tactile_left"), fr.get("tactile_right"))
                 self.gate_seconds += time.thread_time() - t0
                 delta[k] = (dl, dr)
                 rho[k] = r
@@ -204,9 +205,7 @@ class DatasetWriter:
                         delta: npt.NDArray[np.float64], seconds: float) -> dict[str, Any]:
         skew = ep.skew_ms
         g = self.opts.gate
-        from tactool.gate import gate as gate_fn
-
-        gv = gate_fn(rho, g)
+        gv = gate(rho, g)
         tail = rho[1:] if len(rho) > 1 else rho
         return {
             "episode_index": index,
