@@ -180,7 +180,8 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
             stamp_reason=st.reason,
             quality={"messages": len(s.log_ns), "gaps": res.gaps, "duplicated": res.duplicated,
                      "unused": res.unused, "dropped": res.dropped, "out_of_order": res.out_of_order,
-                     "max_abs_skew_ms": float(np.abs(res.skew_ns).max()) / 1e6},
+                     "max_abs_skew_ms": float(np.abs(res.skew_ns).max()) / 1e6,
+                     "skew_ms_p95": float(np.percentile(np.abs(res.skew_ns), 95)) / 1e6},
         )
 
     q_g = interpolate(r_times, q, grid)

@@ -19,3 +19,36 @@ def refdata() -> Path:
     if not REFDATA.is_dir():
         pytest.skip("../shared/refdata is not present")
     return REFDATA
+
+
+SMALL = {"format": "mcap", "episodes": 4, "seconds": 4.0, "task": "mixed", "scale": 0.25, "seed": 5}
+
+
+@pytest.fixture(scope="session")
+def small_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """4 synthetic mcap logs of 4 s at scale 0.25: peel-cucumber, cut-banana, insert-usb, play-mahjong."""
+    from tactool.synth import SynthConfig, write_logs
+
+    return write_logs(tmp_path_factory.mktemp("small_logs") / "logs", SynthConfig(**SMALL))  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory: pytest.TempPathFactory, small_logs: list[Path]) -> Path:
+    """small_logs converted with the defaults (AV1 video). Shared: copy it before changing it."""
+    from tactool.convert import ConvertOptions, convert
+
+    res = convert(small_logs, tmp_path_factory.mktemp("small_dataset") / "ds", ConvertOptions())
+    assert res.rejected == [] and res.out is not None
+    return res.out
+
+
+@pytest.fixture(scope="session")
+def lossless_dataset(tmp_path_factory: pytest.TempPathFactory, small_logs: list[Path]) -> Path:
+    """small_logs converted with the tactile views stored losslessly (PNG). Shared: copy it before changing it."""
+    from tactool.convert import ConvertOptions, convert
+    from tactool.dataset.writer import WriterOptions
+
+    res = convert(small_logs, tmp_path_factory.mktemp("lossless_dataset") / "ds",
+                  ConvertOptions(writer=WriterOptions(tactile_storage="image")))
+    assert res.rejected == [] and res.out is not None
+    return res.out

@@ -36,23 +36,73 @@ def episode_meta(root: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(d.glob("episode_*.json"))] if d.is_dir() else []
 
 
-def read_columns(root: Path, columns: list[str]) -> dict[str, npt.NDArray[Any]]:
-    """Non-image columns of every data file, concatenated in (episode, frame) order."""
-    import pyarrow.parquet as pq
+def _column_numpy(col: Any, name: str) -> npt.NDArray[Any]:
+    """One Arrow column -> numpy: scalars as (N,), fixed-size lists as (N, n), without Python objects."""
+    import pyarrow as pa
 
+    arr = col.combine_chunks() if hasattr(col, "combine_chunks") else col
+    if pa.types.is_fixed_size_list(arr.type):
+        n = arr.type.list_size
+        return np.asarray(arr.flatten().to_numpy(zero_copy_only=False), dtype=np.float64).reshape(-1, n)
+    if pa.types.is_list(arr.type) or pa.types.is_large_list(arr.type):
+        return np.asarray(arr.to_pylist(), dtype=np.float64)
+    if pa.types.is_integer(arr.type):
+        return np.asarray(arr.to_numpy(zero_copy_only=False), dtype=np.int64)
+    if pa.types.is_floating(arr.type) or pa.types.is_boolean(arr.type):
+        return np.asarray(arr.to_numpy(zero_copy_only=False), dtype=np.float64)
+    raise DatasetError(f"column {name!r} of type {arr.type} is not numeric")
+
+
+def data_files(root: Path) -> list[Path]:
     files = sorted((root / "data").rglob("*.parquet"))
     if not files:
         raise DatasetError(f"{root}: no data/*.parquet files")
-    parts: dict[str, list[npt.NDArray[Any]]] = {c: [] for c in columns}
+    return files
+
+
+def read_columns(root: Path, columns: list[str], episodes: list[int] | None = None) -> dict[str, npt.NDArray[Any]]:
+    """Numeric non-image columns of the data files, concatenated in (episode, frame) order; `episodes`
+    keeps only those episodes. A column that a file lacks is an error naming the file."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    want = list(dict.fromkeys([*columns, "episode_index", "frame_index"]))
+    parts: dict[str, list[npt.NDArray[Any]]] = {c: [] for c in want}
+    for f in data_files(root):
+        names = pq.read_schema(f).names
+        missing = [c for c in want if c not in names]
+        if missing:
+            raise DatasetError(f"{f}: no column {', '.join(missing)}")
+        table = pq.read_table(f, columns=want)
+        if episodes is not None:
+            table = table.filter(pc.is_in(table.column("episode_index"), value_set=_int_array(episodes)))
+        for c in want:
+            parts[c].append(_column_numpy(table.column(c), c))
+    out = {c: np.concatenate(v) for c, v in parts.items()}
+    order = np.lexsort((out["frame_index"], out["episode_index"]))
+    if np.any(np.diff(order) != 1):
+        out = {c: v[order] for c, v in out.items()}
+    return out
+
+
+def _int_array(values: list[int]) -> Any:
+    import pyarrow as pa
+
+    return pa.array(values, type=pa.int64())
+
+
+def episodes_table(root: Path) -> list[dict[str, Any]]:
+    """meta/episodes/**/*.parquet without the per-episode stats columns, one dict per episode, by index."""
+    import pyarrow.parquet as pq
+
+    rows: list[dict[str, Any]] = []
+    files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    if not files:
+        raise DatasetError(f"{root}: no meta/episodes/*.parquet files")
     for f in files:
-        schema = pq.read_schema(f)
-        cols = [c for c in columns if c in schema.names]
-        table = pq.read_table(f, columns=cols)
-        for c in cols:
-            col = table.column(c).to_pylist()
-            parts[c].append(np.asarray(col, dtype=np.float64 if c not in ("episode_index", "frame_index",
-                                                                          "index", "task_index") else np.int64))
-    return {c: np.concatenate(v) if v else np.zeros(0) for c, v in parts.items()}
+        names = [n for n in pq.read_schema(f).names if not n.startswith("stats/")]
+        rows.extend(pq.read_table(f, columns=names).to_pylist())
+    return sorted(rows, key=lambda r: int(r["episode_index"]))
 
 
 def tasks(root: Path) -> list[str]:

@@ -19,6 +19,7 @@ SPACEMOUSE = "teleop.spacemouse"
 TACTOOL_META = "meta/tactool"
 MANIFEST = f"{TACTOOL_META}/manifest.json"
 EPISODE_META = f"{TACTOOL_META}/episodes/episode_{{index:06d}}.json"
+PHASES = f"{TACTOOL_META}/phases.parquet"
 
 
 def build_features(image_shapes: dict[str, tuple[int, int, int]], action_names: tuple[str, ...],

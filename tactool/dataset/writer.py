@@ -24,6 +24,7 @@ import numpy.typing as npt
 
 import tactool
 from tactool.dataset import lerobot_compat
+from tactool.dataset import phases as phases_io
 from tactool.dataset.schema import (
     ACTION,
     CONTACT_DELTA,
@@ -31,6 +32,7 @@ from tactool.dataset.schema import (
     CONTACT_RHO,
     EPISODE_META,
     MANIFEST,
+    PHASES,
     ROBOT_TYPE,
     SPACEMOUSE,
     STATE,
@@ -40,6 +42,7 @@ from tactool.dataset.schema import (
 from tactool.episode import STATE_NAMES, Episode
 from tactool.errors import DatasetError, TactoolError
 from tactool.gate import GateParams, GateState, gate
+from tactool.phases import PhaseParams, compute
 from tactool.roles import FEATURE_KEY, FPS, IMAGE_ROLES
 from tactool.sync import SyncSettings
 
@@ -51,6 +54,8 @@ class WriterOptions:
     crf: int | None = None  # None: lerobot's default for the codec
     gate: GateParams = field(default_factory=GateParams)
     gate_resize: int | None = None  # None: rho on the raw frames
+    gate_calibration: dict[str, Any] | None = None  # where calibrated m, s came from (`tactool gate calibrate`)
+    phases: PhaseParams = field(default_factory=PhaseParams)
     overwrite: bool = False
     encoder_threads: int | None = None  # threads per video encoder (None: the cores shared among the videos)
 
@@ -113,6 +118,7 @@ class DatasetWriter:
         self._rgb = self._encoder_config()
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
         self.gate_seconds = 0.0
+        self._gates: list[npt.NDArray[np.float64]] = []  # per episode, for the phases sidecar
 
     def _encoder_config(self) -> Any:
         """lerobot's RGB encoder settings with the chosen codec; a bad codec fails here, before any log."""
@@ -181,6 +187,9 @@ class DatasetWriter:
             if self.ds is not None:
                 self.ds.clear_episode_buffer()
             raise
+        if self.features is not None and CONTACT_RHO in self.features:
+            # the float32 values the parquet holds, so readers recomputing phases from it agree
+            self._gates.append(gate(rho, self.opts.gate).astype(np.float32).astype(np.float64))
         record = self._episode_record(ep, index, rho, delta, time.perf_counter() - started)
         write_json(self.staging / EPISODE_META.format(index=index), record)
         self._hashes.append(digest)
@@ -205,8 +214,8 @@ class DatasetWriter:
                         delta: npt.NDArray[np.float64], seconds: float) -> dict[str, Any]:
         skew = ep.skew_ms
         g = self.opts.gate
-        gv = gate(rho, g)
         tail = rho[1:] if len(rho) > 1 else rho
+        gv = gate(tail, g)  # over t >= 1, as tactool stats and the paper
         return {
             "episode_index": index,
             "source": {"path": str(ep.source_path), "format": ep.source_format},
@@ -247,9 +256,7 @@ class DatasetWriter:
             "tactool_version": tactool.__version__,
             "lerobot_version": lerobot_compat.lerobot_version(),
             "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-            "gate": {"params": self.opts.gate.to_dict(), "computed_from": "raw tactile frames at ingest",
-                     "resolution": "raw" if self.opts.gate_resize is None
-                     else f"{self.opts.gate_resize}x{self.opts.gate_resize}"},
+            "gate": self._gate_section(),
             "sync": self.sync.to_dict(),
             "state_names": list(STATE_NAMES),
             "action": {"mode": self.action_mode, "names": (self.features or {}).get(ACTION, {}).get("names")},
@@ -260,7 +267,22 @@ class DatasetWriter:
             **(extra or {}),
         }
         write_json(self.staging / MANIFEST, manifest)
+        if self._gates:
+            ei = np.concatenate([np.full(len(g), i, dtype=np.int64) for i, g in enumerate(self._gates)])
+            fi = np.concatenate([np.arange(len(g), dtype=np.int64) for g in self._gates])
+            phases_io.write(self.staging / PHASES, ei, fi,
+                            compute(ei, np.concatenate(self._gates), self.opts.phases), self.opts.phases)
         return self._publish()
+
+    def _gate_section(self) -> dict[str, Any]:
+        sec: dict[str, Any] = {
+            "params": self.opts.gate.to_dict(), "computed_from": "raw tactile frames at ingest",
+            "resolution": "raw" if (n := self.opts.gate_resize) is None else f"{n}x{n}",
+            "phases": self.opts.phases.to_dict(),
+        }
+        if self.opts.gate_calibration is not None:
+            sec["calibration"] = self.opts.gate_calibration
+        return sec
 
     def _publish(self) -> Path:
         old = None
