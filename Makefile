@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tactool-installed
 
-.PHONY: venv demo test lint typecheck unit bench clean
+.PHONY: venv demo test lint typecheck unit browser bench clean
 
 venv: $(STAMP)
 
@@ -23,13 +23,18 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy
 
-unit: venv
+# Headless Chromium for the report's screenshot test (installed where the machine allows; else that test skips).
+browser:
+	@bash scripts/ensure-chromium
+
+unit: venv browser
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
 
 test: lint typecheck unit
 
 bench: venv
 	$(BIN)/python benchmarks/convert.py
+	$(BIN)/python benchmarks/stats.py
 
 clean:
 	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,1 @@
+"""Gate statistics, dataset statistics, figures and the HTML report."""
