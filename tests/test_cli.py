@@ -23,7 +23,7 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 def test_help_lists_commands() -> None:
     res = runner.invoke(app, ["--help"])
     assert res.exit_code == 0
-    for cmd in ("synth", "convert", "inspect", "demo"):
+    for cmd in ("synth", "convert", "inspect", "gate", "stats", "demo"):
         assert cmd in res.output
 
 
@@ -94,6 +94,7 @@ def test_demo(tmp_path: Path) -> None:
     assert p.stderr == ""  # a clean terminal: no library chatter
     rep = json.loads(p.stdout)
     assert rep["episodes"] == 2 and Path(rep["dataset"]).is_dir()
+    assert Path(rep["report"]).is_file() and (Path(rep["stats"]) / "gate_stats.json").is_file()
     p = _run("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
     assert p.returncode == 0, p.stderr
     other = tmp_path / "mine"
@@ -112,3 +113,21 @@ def test_refdata_errors_are_single_lines(refdata: Path) -> None:
     assert p.returncode == 1 and "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and "bag_with_topics_and_service_events" in lines[0]
+
+
+def test_stats_cli(small_dataset: Path, tmp_path: Path) -> None:
+    out = tmp_path / "st"
+    p = _run("stats", str(small_dataset), "--out", str(out), "--sample", "3", "--seed", "2", "--format", "png,pdf",
+             "--json")
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == ""
+    rep = json.loads(p.stdout)
+    assert rep["episodes"] == 4 and len(rep["gate"]["sample"]["episodes"]) == 3
+    assert (out / "figures" / "gate_curve.pdf").read_bytes().startswith(b"%PDF")
+    assert Path(rep["files"]["report.html"]).is_file()
+    p = _run("stats", str(small_dataset), "--out", str(out / "x"), "--format", "gif")
+    assert p.returncode == 1 and "gif" in p.stderr and "Traceback" not in p.stderr
+    p = _run("stats", str(tmp_path / "nope"), "--out", str(out / "y"))
+    assert p.returncode == 1 and "nope" in p.stderr and "Traceback" not in p.stderr
+    p = _run("stats", str(small_dataset), "--out", str(out / "z"), "--phase-on", "0.3", "--phase-off", "0.6")
+    assert p.returncode != 0 and "off" in p.stderr

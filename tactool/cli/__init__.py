@@ -13,13 +13,16 @@ import typer
 
 from tactool.cli import convert as convert_cmd
 from tactool.cli import demo as demo_cmd
+from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
+from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
 
 app = typer.Typer(
     name="tactool",
     help="Visuo-tactile teleop logs -> LeRobot v3.0 datasets with the Dream-Tac contact gate.\n\n"
-         "Start with `tactool demo`, then `tactool convert LOGS... --out DATASET` and `tactool inspect`.",
+         "Start with `tactool demo`, then `tactool convert LOGS... --out DATASET`, `tactool inspect` and "
+         "`tactool stats DATASET --out REPORT`.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -27,6 +30,8 @@ app = typer.Typer(
 app.command("synth")(synth_cmd.synth)
 app.command("convert")(convert_cmd.convert)
 app.command("inspect")(inspect_cmd.inspect)
+app.add_typer(gate_cmd.app, name="gate")
+app.command("stats")(stats_cmd.stats)
 app.command("demo")(demo_cmd.demo)
 
 

@@ -23,6 +23,9 @@ def convert(
     gate_resize: int | None = typer.Option(None, "--gate-resize",
                                            help="Compute rho on frames resized to N x N (the authors' code "
                                                 "uses 224); default: raw frames."),
+    gate_params: Path | None = typer.Option(None, "--gate-params",
+                                            help="Gate parameters file from `tactool gate calibrate --write` "
+                                                 "(default: the paper's m, s); recorded in the manifest."),
     stamps: str = typer.Option("auto", "--stamps", help="auto (header when sane) | header | log"),
     tolerance_ms: float = typer.Option(25.0, "--tolerance-ms",
                                        help="Nearest-frame distance beyond which a grid frame counts as a gap."),
@@ -42,11 +45,15 @@ def convert(
       tactool convert a.bag b.bag --out ds --mapping rig.yaml --task "peel the cucumber"
 
       tactool convert logs/ --out ds --tactile-storage image --overwrite
+
+      tactool convert logs/ --out ds --gate-params gelsight.json
     """
     from tactool.convert import ConvertOptions
     from tactool.convert import convert as run
     from tactool.dataset.writer import WriterOptions
     from tactool.errors import TactoolError
+    from tactool.gate import GateParams
+    from tactool.gating.params_file import load_params_file
     from tactool.ingest import ACTION_MODES
     from tactool.sources import find_logs
     from tactool.sync import SyncSettings
@@ -62,6 +69,7 @@ def convert(
     for p in logs:
         if not p.exists():
             raise TactoolError(f"{p}: no such file or folder")
+    gparams, calibration = load_params_file(gate_params) if gate_params else (GateParams(), None)
     found = find_logs(logs)
     if not found:
         raise TactoolError(f"no logs found in {', '.join(map(str, logs))}")
@@ -69,7 +77,8 @@ def convert(
         mapping_file=mapping, task=task, action_mode=action,  # type: ignore[arg-type]
         sync=SyncSettings(stamp_policy=stamps, image_tolerance_ms=tolerance_ms),  # type: ignore[arg-type]
         writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,  # type: ignore[arg-type]
-                             gate_resize=gate_resize, overwrite=overwrite),
+                             gate=gparams, gate_calibration=calibration, gate_resize=gate_resize,
+                             overwrite=overwrite),
     )
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from tactool.cli.common import ConvertProgress, console, preload_lerobot, print_json, progress_bar
+from tactool.cli.common import ConvertProgress, console, err_console, preload_lerobot, print_json, progress_bar
 
 MARKER = ".tactool-demo"
 
@@ -21,7 +21,8 @@ def demo(
     as_json: bool = typer.Option(False, "--json", help="Print the outputs as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Synthesise a few short teleop episodes, convert them, and inspect the dataset.
+    """Synthesise a few short teleop episodes, convert them, inspect the dataset and write its statistics
+    and report.
 
     Re-running replaces an earlier demo in the same folder; any other existing folder is left alone.
 
@@ -32,6 +33,7 @@ def demo(
     from tactool.convert import ConvertOptions, convert
     from tactool.dataset.reader import summarize
     from tactool.errors import TactoolError
+    from tactool.stats.run import StatsOptions, write_stats
     from tactool.synth import SynthConfig, write_logs
 
     if out.exists() and any(out.iterdir()):
@@ -40,7 +42,7 @@ def demo(
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / MARKER).write_text("outputs of `tactool demo`; safe to delete\n")
-    logs_dir, ds_dir = out / "logs", out / "dataset"
+    logs_dir, ds_dir, stats_dir = out / "logs", out / "dataset", out / "stats"
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
         t = bar.add_task("synth", total=episodes)
@@ -51,12 +53,20 @@ def demo(
     if res.out is None or res.rejected:
         raise TactoolError("demo conversion failed: " + "; ".join(r["error"] for r in res.rejected))
     summary = summarize(ds_dir)
+    if quiet or as_json:
+        st = write_stats(ds_dir, stats_dir, StatsOptions())
+    else:
+        with err_console.status("stats and report") as status:
+            st = write_stats(ds_dir, stats_dir, StatsOptions(), lambda m: status.update(m))
     outputs = {"logs": str(logs_dir), "dataset": str(ds_dir), "episodes": summary["episodes"],
-               "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2)}
+               "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2),
+               "stats": str(stats_dir), "report": st["files"].get("report.html"),
+               "stats_seconds": st["seconds"]}
     if as_json:
         print_json(outputs)
         return
     from tactool.cli.inspect import _show_dataset
 
     _show_dataset(summary)
-    console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})")
+    console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})"
+                  f"\nstats:   {stats_dir}\nreport:  {outputs['report']}  (open it in a browser)")
