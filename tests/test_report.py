@@ -4,6 +4,7 @@ import gc
 import re
 import shutil
 import subprocess
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -168,7 +169,9 @@ def test_figures_free_their_memory(tmp_path: Path) -> None:
 
     def live() -> int:
         gc.collect()
-        return sum(1 for o in gc.get_objects() if isinstance(o, Figure))
+        with warnings.catch_warnings():  # isinstance on every live object trips torch's deprecated aliases
+            warnings.simplefilter("ignore")
+            return sum(1 for o in gc.get_objects() if isinstance(o, Figure))
 
     p = GateParams()
     before = live()  # figures other tests' tracebacks may still hold
