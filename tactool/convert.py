@@ -51,7 +51,7 @@ def _episode_json(src: LogSource) -> dict[str, Any]:
     return dict(meta) if isinstance(meta, dict) else {}
 
 
-def _log_task(src: LogSource) -> str | None:
+def log_task(src: LogSource) -> str | None:
     """The task text a log carries: episode.json of a folder, or a std_msgs/String topic such as /task."""
     if src.format == "folder":
         task = _episode_json(src).get("task")
@@ -84,7 +84,7 @@ def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progres
             try:
                 with open_log(path) as src:
                     mp = mapping_mod.resolve(src.topics(), path, mapping_file)
-                    task = opts.task or mp.task or _log_task(src) or DEFAULT_TASK
+                    task = opts.task or mp.task or log_task(src) or DEFAULT_TASK
                     ep = build_episode(src, mp.to_dict(), task, opts.sync, opts.action_mode)
                     notes = ep.meta.setdefault("notes", [])
                     for k, v in _episode_meta(src).items():

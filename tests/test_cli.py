@@ -23,7 +23,7 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 def test_help_lists_commands() -> None:
     res = runner.invoke(app, ["--help"])
     assert res.exit_code == 0
-    for cmd in ("synth", "convert", "inspect", "gate", "stats", "demo"):
+    for cmd in ("synth", "convert", "inspect", "gate", "stats", "view", "demo"):
         assert cmd in res.output
 
 
@@ -95,6 +95,7 @@ def test_demo(tmp_path: Path) -> None:
     rep = json.loads(p.stdout)
     assert rep["episodes"] == 2 and Path(rep["dataset"]).is_dir()
     assert Path(rep["report"]).is_file() and (Path(rep["stats"]) / "gate_stats.json").is_file()
+    assert Path(rep["recording"]).stat().st_size > 10_000
     p = _run("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
     assert p.returncode == 0, p.stderr
     other = tmp_path / "mine"

@@ -17,6 +17,7 @@ from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
+from tactool.cli import view as view_cmd
 
 app = typer.Typer(
     name="tactool",
@@ -32,6 +33,7 @@ app.command("convert")(convert_cmd.convert)
 app.command("inspect")(inspect_cmd.inspect)
 app.add_typer(gate_cmd.app, name="gate")
 app.command("stats")(stats_cmd.stats)
+app.command("view")(view_cmd.view)
 app.command("demo")(demo_cmd.demo)
 
 

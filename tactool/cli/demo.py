@@ -58,10 +58,14 @@ def demo(
     else:
         with err_console.status("stats and report") as status:
             st = write_stats(ds_dir, stats_dir, StatsOptions(), lambda m: status.update(m))
+    from tactool.viz.content import from_dataset
+    from tactool.viz.session import save as save_rrd
+
+    rrd = save_rrd([from_dataset(ds_dir, 0)], [out / "episode_0.rrd"])[0]
     outputs = {"logs": str(logs_dir), "dataset": str(ds_dir), "episodes": summary["episodes"],
                "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2),
                "stats": str(stats_dir), "report": st["files"].get("report.html"),
-               "stats_seconds": st["seconds"]}
+               "stats_seconds": st["seconds"], "recording": str(rrd)}
     if as_json:
         print_json(outputs)
         return
@@ -69,4 +73,5 @@ def demo(
 
     _show_dataset(summary)
     console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})"
-                  f"\nstats:   {stats_dir}\nreport:  {outputs['report']}  (open it in a browser)")
+                  f"\nstats:   {stats_dir}\nreport:  {outputs['report']}  (open it in a browser)"
+                  f"\nrerun:   {rrd}  (open it with `rerun {rrd}`, or `tactool view {ds_dir} --episode 1`)")

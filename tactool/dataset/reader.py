@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, MANIFEST, TACTOOL_META
+from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, EPISODE_META, MANIFEST, TACTOOL_META
 from tactool.errors import DatasetError
 
 
@@ -28,6 +28,15 @@ def info(root: Path) -> dict[str, Any]:
 
 def manifest(root: Path) -> dict[str, Any] | None:
     p = root / MANIFEST
+    return json.loads(p.read_text()) if p.is_file() else None
+
+
+INDEX_COLUMNS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
+
+
+def episode_meta_of(root: Path, index: int) -> dict[str, Any] | None:
+    """One episode's tactool metadata, or None."""
+    p = root / EPISODE_META.format(index=index)
     return json.loads(p.read_text()) if p.is_file() else None
 
 
@@ -103,6 +112,21 @@ def episodes_table(root: Path) -> list[dict[str, Any]]:
         names = [n for n in pq.read_schema(f).names if not n.startswith("stats/")]
         rows.extend(pq.read_table(f, columns=names).to_pylist())
     return sorted(rows, key=lambda r: int(r["episode_index"]))
+
+
+def float_features(inf: dict[str, Any]) -> dict[str, list[str]]:
+    """Numeric per-frame features -> dimension names."""
+    out: dict[str, list[str]] = {}
+    for key, f in inf.get("features", {}).items():
+        if key in INDEX_COLUMNS or f.get("dtype") not in ("float32", "float64", "int32", "int64", "bool"):
+            continue
+        n = int(np.prod(f.get("shape") or [1]))
+        names = f.get("names")
+        if isinstance(names, dict):  # lerobot's older {"motors": [...]} form
+            names = next(iter(names.values()), None)
+        out[key] = [str(x) for x in names] if isinstance(names, list) and len(names) == n else \
+            [f"{key.rsplit('.', 1)[-1]}_{i}" for i in range(n)]
+    return out
 
 
 def tasks(root: Path) -> list[str]:

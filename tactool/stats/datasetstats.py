@@ -15,14 +15,13 @@ import numpy.typing as npt
 
 from tactool import phases as phases_mod
 from tactool.dataset import phases as phases_io
-from tactool.dataset.reader import episode_meta, episodes_table, info, manifest, read_columns
+from tactool.dataset.reader import episode_meta, episodes_table, float_features, info, manifest, read_columns
 from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, STATE
 from tactool.gate import GateParams
 from tactool.roles import FEATURE_KEY, IMAGE_ROLES
 from tactool.stats.gatestats import gate_span
 
 F64 = npt.NDArray[np.float64]
-SKIP_COLUMNS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
 HIST_BINS = 30
 
 
@@ -48,21 +47,6 @@ def dim_stats(x: F64) -> dict[str, Any]:
     return {"min": lo, "max": hi, "mean": float(finite.mean()), "std": float(finite.std()),
             "q01": float(q01), "q50": float(q50), "q99": float(q99),
             "hist": {"edges": edges.tolist(), "counts": counts.tolist()}, "nonfinite": int(x.size - finite.size)}
-
-
-def float_features(inf: dict[str, Any]) -> dict[str, list[str]]:
-    """Numeric per-frame features -> dimension names."""
-    out: dict[str, list[str]] = {}
-    for key, f in inf.get("features", {}).items():
-        if key in SKIP_COLUMNS or f.get("dtype") not in ("float32", "float64", "int32", "int64", "bool"):
-            continue
-        n = int(np.prod(f.get("shape") or [1]))
-        names = f.get("names")
-        if isinstance(names, dict):  # lerobot's older {"motors": [...]} form
-            names = next(iter(names.values()), None)
-        out[key] = [str(x) for x in names] if isinstance(names, list) and len(names) == n else \
-            [f"{key.rsplit('.', 1)[-1]}_{i}" for i in range(n)]
-    return out
 
 
 def _segments(ei: npt.NDArray[np.int64]) -> list[tuple[int, int, int]]:

@@ -1,0 +1,1 @@
+"""Episodes of datasets and raw logs in the Rerun viewer (`tactool view`)."""
