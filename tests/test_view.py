@@ -14,6 +14,7 @@ from typing import Any
 import av
 import numpy as np
 import pyarrow as pa
+import pytest
 from typer.testing import CliRunner
 
 from tactool.cli import app
@@ -158,3 +159,22 @@ def test_serve_binds_localhost(small_dataset: Path) -> None:
     finally:
         p.terminate()
         p.wait(timeout=30)
+
+
+def test_unplayable_codec_falls_back_to_frames(small_dataset: Path, tmp_path: Path,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the viewer cannot play the stored codec, frames are decoded and sent as JPEG images."""
+    import cv2
+
+    from tactool.dataset.frames import episode_frames
+    from tactool.viz import content
+
+    monkeypatch.setattr(content, "VIEWER_CODECS", set())
+    path = save([from_dataset(small_dataset, 0, diffs=False)], [tmp_path / "f.rrd"])[0]
+    tables, _ = _read(path)
+    assert "static:/cameras/wrist" not in tables  # no AssetVideo
+    blobs = _blobs(tables["/cameras/wrist"], "EncodedImage:blob")
+    frames = list(episode_frames(small_dataset, "observation.images.wrist", episodes_table(small_dataset)[0]))
+    assert len(blobs) == len(frames)
+    shown = cv2.imdecode(np.frombuffer(blobs[10], np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    assert np.abs(shown.astype(int) - frames[10]).mean() < 3  # the same frame, through JPEG

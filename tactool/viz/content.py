@@ -23,6 +23,7 @@ from tactool.errors import DatasetError
 
 F64 = npt.NDArray[np.float64]
 U8 = npt.NDArray[np.uint8]
+VIEWER_CODECS = {"av1", "h264", "hevc", "vp9"}  # what the Rerun viewer decodes from an mp4 itself
 DIFF_GAIN = 16.0  # |I_t - I_{t-1}| of a gel at rest is well under a grey level: amplified to be seen
 JPEG_QUALITY = 85
 
@@ -143,6 +144,19 @@ def episode_mp4(root: Path, key: str, ep: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
+def video_codec(root: Path, key: str) -> str | None:
+    """The codec info.json records for a video feature (lerobot writes video.codec)."""
+    from tactool.dataset.reader import info
+
+    return (info(root)["features"][key].get("info") or {}).get("video.codec")
+
+
+def _decoded_jpegs(root: Path, key: str, ep: dict[str, Any]) -> EncodedFrames:
+    from tactool.dataset.frames import episode_frames
+
+    return EncodedFrames([encode(f) for f in episode_frames(root, key, ep)], "image/jpeg")
+
+
 def _stored_images(root: Path, key: str, index: int) -> EncodedFrames:
     """PNG/JPEG bytes as the parquet holds them (no decode, no re-encode)."""
     import pyarrow.parquet as pq
@@ -192,8 +206,12 @@ def from_dataset(root: Path, episode_index: int, diffs: bool = True,
     image_keys = [k for k, v in feats.items() if v.get("dtype") in ("video", "image")]
     tactile = [k for k in image_keys if k.startswith("observation.tactile.")]
     for key in image_keys:
-        view.images[entity_name(key)] = (VideoAsset(episode_mp4(root, key, ep)) if storage(root, key) == "video"
-                                         else _stored_images(root, key, episode_index))
+        if storage(root, key) == "image":
+            view.images[entity_name(key)] = _stored_images(root, key, episode_index)
+        elif video_codec(root, key) in VIEWER_CODECS:
+            view.images[entity_name(key)] = VideoAsset(episode_mp4(root, key, ep))
+        else:  # a codec the viewer cannot play: decoded here, shown as JPEG frames
+            view.images[entity_name(key)] = _decoded_jpegs(root, key, ep)
     if diffs and tactile:
         with ThreadPoolExecutor(max_workers=len(tactile)) as pool:
             futs = {k: pool.submit(diff_images, episode_frames(root, k, ep), on_frame if i == 0 else None)
