@@ -57,9 +57,12 @@ def _read_pass1(src: LogSource, roles: dict[str, str]) -> dict[str, _Stream]:
             stamp = decode.header_stamp_ns(m.msg)
             if role in IMAGE_ROLES:
                 meta = decode.image_meta(m.msgtype, m.msg)
+                _check_size(meta)
                 if s.first_meta is None:
                     s.first_meta = meta
                 elif meta != s.first_meta:
+                    if meta.width is None and s.first_meta.width is not None:
+                        raise ValueError(f"{meta.encoding} image header unreadable (an empty or truncated file?)")
                     raise ValueError(f"image changed from {_meta_str(s.first_meta)} to {_meta_str(meta)} "
                                      "mid-episode")
             else:
@@ -69,6 +72,15 @@ def _read_pass1(src: LogSource, roles: dict[str, str]) -> dict[str, _Stream]:
         s.log_ns.append(m.log_time_ns)
         s.header_ns.append(stamp or 0)
     return streams
+
+
+MAX_IMAGE_SIDE = 16384  # beyond any camera or tactile sensor: a larger header is corrupt, not a frame to allocate
+
+
+def _check_size(meta: ImageMeta) -> None:
+    if meta.width is not None and meta.height is not None and max(meta.width, meta.height) > MAX_IMAGE_SIDE:
+        raise ValueError(f"image header says {meta.width}x{meta.height}, beyond {MAX_IMAGE_SIDE} px a side "
+                         "(a corrupt header?)")
 
 
 def _meta_str(m: ImageMeta) -> str:
