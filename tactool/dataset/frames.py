@@ -57,17 +57,41 @@ def frame_at(root: Path, key: str, episode: dict[str, Any], index: int) -> U8:
         it.close()
 
 
-def _video_frames(root: Path, key: str, ep: dict[str, Any], start: int) -> Iterator[U8]:
-    import av
-
-    inf = info(root)
+def video_span(root: Path, key: str, ep: dict[str, Any]) -> tuple[Path, float]:
+    """(the chunk mp4 that holds the episode's frames of `key`, the episode's first timestamp in it)."""
     chunk = ep.get(f"videos/{key}/chunk_index")
     file = ep.get(f"videos/{key}/file_index")
     begin = ep.get(f"videos/{key}/from_timestamp")
     if chunk is None or file is None or begin is None:
         raise DatasetError(f"{root}: episode {ep['episode_index']} has no video span for {key}")
-    path = root / str(inf["video_path"]).format(video_key=key, chunk_index=int(chunk), file_index=int(file))
-    fps = float(inf.get("fps", 30))
+    path = root / str(info(root)["video_path"]).format(video_key=key, chunk_index=int(chunk), file_index=int(file))
+    return path, float(begin)
+
+
+def stored_images(root: Path, key: str, index: int, start: int = 0) -> Iterator[tuple[Path, int, bytes]]:
+    """(data file, frame index, encoded bytes) of an image feature's frames in one episode, as stored."""
+    import pyarrow.parquet as pq
+
+    for f in data_files(root):
+        table = pq.read_table(f, columns=["episode_index", "frame_index", key],
+                              filters=[("episode_index", "=", index)])
+        if table.num_rows == 0:
+            continue
+        col = table.sort_by("frame_index").column(key)
+        for i, cell in enumerate(col.slice(start).to_pylist(), start):
+            data = cell.get("bytes") if isinstance(cell, dict) else None
+            if data is None and isinstance(cell, dict) and cell.get("path"):
+                data = (root / str(cell["path"])).read_bytes()
+            if data is None:
+                raise DatasetError(f"{f}: {key} of episode {index}, frame {i} holds no image")
+            yield f, i, bytes(data)
+
+
+def _video_frames(root: Path, key: str, ep: dict[str, Any], start: int) -> Iterator[U8]:
+    import av
+
+    path, begin = video_span(root, key, ep)
+    fps = float(info(root).get("fps", 30))
     # Frames are matched by presentation time: the first at or after the wanted one (half a frame's slack).
     t0 = float(begin) + (start - 0.5) / fps
     try:
@@ -86,22 +110,9 @@ def _video_frames(root: Path, key: str, ep: dict[str, Any], start: int) -> Itera
 
 def _image_frames(root: Path, key: str, index: int, start: int) -> Iterator[U8]:
     import cv2
-    import pyarrow.parquet as pq
 
-    for f in data_files(root):
-        table = pq.read_table(f, columns=["episode_index", "frame_index", key],
-                              filters=[("episode_index", "=", index)])
-        if table.num_rows == 0:
-            continue
-        table = table.sort_by("frame_index")
-        col = table.column(key)
-        for i, cell in enumerate(col.slice(start).to_pylist(), start):
-            data = cell.get("bytes") if isinstance(cell, dict) else None
-            if data is None and isinstance(cell, dict) and cell.get("path"):
-                data = (root / str(cell["path"])).read_bytes()
-            if data is None:
-                raise DatasetError(f"{f}: {key} of episode {index}, frame {i} holds no image")
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-            if img is None:
-                raise DatasetError(f"{f}: {key} of episode {index}, frame {i} is not a decodable image")
-            yield np.ascontiguousarray(img[..., ::-1])
+    for f, i, data in stored_images(root, key, index, start):
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DatasetError(f"{f}: {key} of episode {index}, frame {i} is not a decodable image")
+        yield np.ascontiguousarray(img[..., ::-1])

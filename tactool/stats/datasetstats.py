@@ -17,9 +17,8 @@ from tactool import phases as phases_mod
 from tactool.dataset import phases as phases_io
 from tactool.dataset.reader import episode_meta, episodes_table, float_features, info, manifest, read_columns
 from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, STATE
-from tactool.gate import GateParams
 from tactool.roles import FEATURE_KEY, IMAGE_ROLES
-from tactool.stats.gatestats import gate_span
+from tactool.stats.gatestats import gate_params, gate_span
 
 F64 = npt.NDArray[np.float64]
 HIST_BINS = 30
@@ -102,12 +101,15 @@ def dataset_stats(root: Path, phase_params: phases_mod.PhaseParams | None = None
     ph_params = None
     ph_origin = None
     if has_gate:
-        ph_cols, ph_params, ph_origin = phases_io.load(root, phase_params)
-        ph = ph_cols["phase"]
-        if len(ph) != len(cols["episode_index"]):
+        stored = phases_io.read(root)
+        if stored is not None and (phase_params is None or phase_params == stored[1]) \
+                and len(stored[0]["phase"]) == len(cols["episode_index"]):
+            ph, ph_params, ph_origin = stored[0]["phase"], stored[1], "stored"
+        else:  # from the gate column already read above
+            ph_params = phase_params or phases_mod.PhaseParams()
             ph = phases_mod.compute(cols["episode_index"], cols[CONTACT_GATE].reshape(-1), ph_params)
             ph_origin = "computed"
-    gparams = GateParams(**man["gate"]["params"]) if man and (man.get("gate") or {}).get("params") else GateParams()
+    gparams = gate_params(root)[0]
 
     tol = thresholds.skew_ms
     if tol is None:

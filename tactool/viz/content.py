@@ -103,13 +103,11 @@ def episode_mp4(root: Path, key: str, ep: dict[str, Any]) -> bytes:
     """The episode's span of a chunk's mp4 as an mp4 of its own: packets copied, not re-encoded."""
     import av
 
+    from tactool.dataset.frames import video_span
     from tactool.dataset.reader import info
 
-    inf = info(root)
-    path = root / str(inf["video_path"]).format(video_key=key, chunk_index=int(ep[f"videos/{key}/chunk_index"]),
-                                                file_index=int(ep[f"videos/{key}/file_index"]))
-    fps = float(inf.get("fps", 30))
-    start = float(ep[f"videos/{key}/from_timestamp"]) - 0.5 / fps
+    path, begin = video_span(root, key, ep)
+    start = begin - 0.5 / float(info(root).get("fps", 30))
     length = int(ep["length"])
     buf = io.BytesIO()
     n = 0
@@ -160,17 +158,9 @@ def _decoded_jpegs(root: Path, key: str, ep: dict[str, Any]) -> EncodedFrames:
 
 def _stored_images(root: Path, key: str, index: int) -> EncodedFrames:
     """PNG/JPEG bytes as the parquet holds them (no decode, no re-encode)."""
-    import pyarrow.parquet as pq
+    from tactool.dataset.frames import stored_images
 
-    from tactool.dataset.reader import data_files
-
-    blobs: list[bytes] = []
-    for f in data_files(root):
-        t = pq.read_table(f, columns=["frame_index", key], filters=[("episode_index", "=", index)])
-        if t.num_rows:
-            cells = t.sort_by("frame_index").column(key).to_pylist()
-            blobs.extend(bytes(c["bytes"]) if c.get("bytes") is not None else (root / c["path"]).read_bytes()
-                         for c in cells)
+    blobs = [data for _, _, data in stored_images(root, key, index)]
     media = "image/png" if blobs and blobs[0][:4] == b"\x89PNG" else "image/jpeg"
     return EncodedFrames(blobs, media)
 
