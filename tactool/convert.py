@@ -3,8 +3,11 @@ good ones still convert."""
 
 from __future__ import annotations
 
+import shutil
 import time
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -25,6 +28,9 @@ class ConvertOptions:
     sync: SyncSettings = field(default_factory=SyncSettings)
     action_mode: ActionMode = "ee-next"
     writer: WriterOptions = field(default_factory=WriterOptions)
+    resume: bool = False  # reuse the finished episodes an interrupted run left
+    append: bool = False  # add the logs to the dataset at `out` (logs already in it are skipped)
+    salvage: bool = False  # convert the complete part of truncated MCAP files and ROS1 bags
 
 
 @dataclass
@@ -35,6 +41,15 @@ class ConvertResult:
     seconds: float
     gate_seconds: float
     frames: int
+    skipped: list[dict[str, Any]] = field(default_factory=list)  # already in the dataset appended to
+    resumed: int = 0  # episodes taken from an interrupted run
+    merge_seconds: float = 0.0  # joining the finished episodes into the dataset
+
+
+class Interrupted(TactoolError):
+    """The run was stopped (Ctrl-C); finished episodes are kept for --resume."""
+
+    exit_code = 130  # what a shell reports for SIGINT
 
 
 class Progress(Protocol):
@@ -69,20 +84,69 @@ def _episode_meta(src: LogSource) -> dict[str, Any]:
     return {k: meta[k] for k in ("operator", "success", "notes") if k in meta}
 
 
+def _job(opts: ConvertOptions) -> dict[str, Any]:
+    """The settings beyond the writer's that decide what an episode holds (a resume must repeat them)."""
+    from tactool.dataset.writer import sha256_of
+
+    return {"mapping_sha256": sha256_of(opts.mapping_file)[1] if opts.mapping_file else None, "task": opts.task,
+            "salvage": opts.salvage}
+
+
+@contextmanager
+def _readable(path: Path, salvage: bool, workdir: Path) -> Iterator[tuple[Path, dict[str, Any] | None]]:
+    """The log to read: the log itself, or with --salvage the complete part of a truncated one (a repaired
+    copy in the staging folder, deleted afterwards) and the report of what was cut."""
+    from tactool.sources.salvage import needs_salvage
+    from tactool.sources.salvage import salvage as repair
+
+    if not (salvage and needs_salvage(path)):
+        yield path, None
+        return
+    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        report = repair(path, workdir)
+        yield report.repaired, report.to_dict()
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _hint(path: Path, msg: str, salvage: bool) -> str:
+    """Point at --salvage when the log is a truncated MCAP or ROS1 bag."""
+    from tactool.sources.salvage import needs_salvage
+
+    try:
+        damaged = not salvage and path.is_file() and needs_salvage(path)
+    except (OSError, TactoolError):
+        damaged = False
+    return f"{msg} (--salvage converts its complete part)" if damaged else msg
+
+
 def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progress | None = None) -> ConvertResult:
     from tactool import mapping as mapping_mod
+    from tactool.dataset.writer import sha256_of
     from tactool.sources import open_log
 
     started = time.perf_counter()
     mapping_file = mapping_mod.load_mapping_file(opts.mapping_file) if opts.mapping_file else None
-    writer = DatasetWriter(out, opts.writer, opts.sync, opts.action_mode)
-    episodes: list[dict[str, Any]] = []
-    rejected: list[dict[str, str]] = []
-    frames = 0
+    writer = DatasetWriter(out, opts.writer, opts.sync, opts.action_mode, job=_job(opts), resume=opts.resume,
+                           append=opts.append)
+    res = ConvertResult(None, [], [], 0.0, 0.0, 0)
     try:
         for i, path in enumerate(logs):
             try:
-                with open_log(path) as src:
+                digest = None
+                if opts.resume or opts.append:  # hash first: the log may be done already
+                    digest = sha256_of(path)
+                    if (known := writer.in_base(digest[1])) is not None:
+                        res.skipped.append({"path": str(path), "reason": f"already in {out} as episode {known}"})
+                        continue
+                    if (rec := writer.reuse(digest[1], path)) is not None:
+                        res.episodes.append(rec)
+                        res.frames += int(rec["length"])
+                        res.resumed += 1
+                        continue
+                with _readable(path, opts.salvage, writer.stage.root / "salvage") as (readable, cut), \
+                        open_log(readable) as src:
                     mp = mapping_mod.resolve(src.topics(), path, mapping_file)
                     task = opts.task or mp.task or log_task(src) or DEFAULT_TASK
                     ep = build_episode(src, mp.to_dict(), task, opts.sync, opts.action_mode)
@@ -92,25 +156,42 @@ def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progres
                             notes.append(str(v))
                         elif k != "notes":
                             ep.meta[k] = v
+                    if cut is not None:
+                        ep = replace(ep, source_path=path)  # the episode comes from the log, not the copy
+                        ep.meta["salvaged"] = cut
+                        notes.append(f"salvaged: {cut['reason']}")
                     if progress is not None:
                         progress.log_started(path, i, len(logs), ep.length)
                     rec = writer.write_episode(ep, iter_frames(src, ep),
-                                               None if progress is None else progress.frame_done)
-                episodes.append(rec)
-                frames += ep.length
+                                               None if progress is None else progress.frame_done, digest)
+                res.episodes.append(rec)
+                res.frames += ep.length
                 if progress is not None:
                     progress.log_finished(path, None)
+            except OSError as err:
+                _reject(res, progress, path, f"{path}: cannot read it: {err}")
             except (TactoolError, Exception) as err:  # one bad log must not stop a night's conversion
-                msg = str(err) if isinstance(err, TactoolError) else (
-                    f"{path}: unexpected {type(err).__name__}: {err} (a tactool bug: please report it)")
-                rejected.append({"path": str(path), "error": msg})
-                if progress is not None:
-                    progress.log_finished(path, msg)
-        result_out = writer.close(rejected) if episodes else None
-        if result_out is None:
+                _reject(res, progress, path, _hint(path, str(err), opts.salvage) if isinstance(err, TactoolError) else (
+                    f"{path}: unexpected {type(err).__name__}: {err} (a tactool bug: please report it)"))
+        if res.episodes:
+            res.out = writer.close(res.rejected)
+        else:
             writer.abort()
+    except KeyboardInterrupt as err:
+        writer.abort()
+        kept = writer.kept
+        raise Interrupted(f"interrupted: {kept} finished episode(s) kept in {writer.stage.root}; run the same "
+                          "command with --resume to finish" if kept else "interrupted: nothing written") from err
     except BaseException:
         writer.abort()
         raise
-    return ConvertResult(result_out, episodes, rejected, time.perf_counter() - started, writer.gate_seconds,
-                         frames)
+    res.seconds = time.perf_counter() - started
+    res.gate_seconds = writer.gate_seconds
+    res.merge_seconds = writer.merge_seconds
+    return res
+
+
+def _reject(res: ConvertResult, progress: Progress | None, path: Path, msg: str) -> None:
+    res.rejected.append({"path": str(path), "error": msg})
+    if progress is not None:
+        progress.log_finished(path, msg)

@@ -16,6 +16,8 @@ def one_line(text: str, limit: int = MAX_REASON) -> str:
 class TactoolError(Exception):
     """Base of every error tactool raises on purpose; the CLI prints its message as one line."""
 
+    exit_code = 1
+
 
 class SourceError(TactoolError):
     """A log cannot be opened or read."""

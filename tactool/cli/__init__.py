@@ -57,6 +57,6 @@ def main() -> None:
         from tactool.cli.common import err_console
 
         err_console.print(f"[red]error:[/red] {escape(one_line(str(err), 2000))}")
-        sys.exit(1)
+        sys.exit(err.exit_code)
     except KeyboardInterrupt:
         sys.exit(130)

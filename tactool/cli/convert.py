@@ -29,7 +29,14 @@ def convert(
     stamps: str = typer.Option("auto", "--stamps", help="auto (header when sane) | header | log"),
     tolerance_ms: float = typer.Option(25.0, "--tolerance-ms",
                                        help="Nearest-frame distance beyond which a grid frame counts as a gap."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out (and discard "
+                                                             "what an interrupted run left)."),
+    resume: bool = typer.Option(False, "--resume", help="Finish an interrupted run: logs whose finished episodes "
+                                                       "it left (same content hash) are not converted again."),
+    append: bool = typer.Option(False, "--append", help="Add the logs to the dataset at --out; logs already in "
+                                                       "it (same content hash) are skipped."),
+    salvage: bool = typer.Option(False, "--salvage", help="Convert the complete part of truncated MCAP files and "
+                                                         "ROS1 bags (what was cut goes in the episode metadata)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
@@ -47,6 +54,10 @@ def convert(
       tactool convert logs/ --out ds --tactile-storage image --overwrite
 
       tactool convert logs/ --out ds --gate-params gelsight.json
+
+      tactool convert logs/ --out ds --resume        # after a crash or Ctrl-C
+
+      tactool convert tuesday/ --out ds --append     # add a day's logs to a dataset
     """
     from tactool.convert import ConvertOptions
     from tactool.convert import convert as run
@@ -64,8 +75,10 @@ def convert(
         raise TactoolError(f"--tactile-storage {tactile_storage!r}: choose video or image")
     if stamps not in ("auto", "header", "log"):
         raise TactoolError(f"--stamps {stamps!r}: choose auto, header or log")
-    if out.exists() and not overwrite:
-        raise TactoolError(f"{out} already exists (use --overwrite to replace it)")
+    if overwrite and append:
+        raise TactoolError("--overwrite and --append: choose one")
+    if out.exists() and not (overwrite or append or resume):
+        raise TactoolError(f"{out} already exists (use --overwrite to replace it, or --append to add to it)")
     for p in logs:
         if not p.exists():
             raise TactoolError(f"{p}: no such file or folder")
@@ -79,6 +92,7 @@ def convert(
         writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,  # type: ignore[arg-type]
                              gate=gparams, gate_calibration=calibration, gate_resize=gate_resize,
                              overwrite=overwrite),
+        resume=resume, append=append, salvage=salvage,
     )
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
@@ -87,14 +101,17 @@ def convert(
         "out": None if res.out is None else str(res.out),
         "episodes": len(res.episodes), "frames": res.frames, "seconds": round(res.seconds, 2),
         "gate_share": round(res.gate_seconds / res.seconds, 4) if res.seconds else 0.0,
-        "rejected": res.rejected,
+        "resumed": res.resumed, "skipped": res.skipped, "rejected": res.rejected,
     }
     if as_json:
         print_json(summary)
     else:
         if res.out is not None:
-            console.print(f"wrote {len(res.episodes)} episode(s), {res.frames} frames to {res.out} "
+            resumed = f" ({res.resumed} from the interrupted run)" if res.resumed else ""
+            console.print(f"wrote {len(res.episodes)} episode(s){resumed}, {res.frames} frames to {res.out} "
                           f"in {res.seconds:.1f} s")
+        for s in res.skipped:
+            console.print(f"skipped {escape(s['path'])}: {escape(s['reason'])}")
         if res.rejected:
             err_console.print(f"[red]{len(res.rejected)} log(s) rejected:[/red]")
             for r in res.rejected:

@@ -377,7 +377,7 @@ def _hf_metadata(old: bytes | None, table: Any, cols: list[_Col], features: dict
     return json.dumps(meta).encode()
 
 
-def _write_like(pf: Any, table: Any, dst: Path) -> None:
+def write_like(pf: Any, table: Any, dst: Path) -> None:
     """Write `table` with the source file's row groups (lerobot writes one per episode) and codec."""
     import pyarrow.parquet as pq
 
@@ -414,7 +414,7 @@ def _rewrite_data(src: Path, dst: Path, cols: list[_Col], pos: npt.NDArray[np.in
     seed = hashlib.sha256(md.get(b"huggingface", b"")).hexdigest() + "".join(
         c.key + hashlib.sha256(c.rows(pos).tobytes()).hexdigest() for c in cols)
     md[b"huggingface"] = _hf_metadata(md.get(b"huggingface"), table, cols, features, seed)
-    _write_like(pf, table.replace_schema_metadata(md), dst)
+    write_like(pf, table.replace_schema_metadata(md), dst)
 
 
 def _episode_stats(cols: list[_Col]) -> dict[str, dict[int, dict[str, npt.NDArray[Any]]]]:
@@ -454,7 +454,7 @@ def _rewrite_episodes(src: Path, dst: Path, cols: list[_Col],
             ty = pa.list_(pa.int64() if stat == "count" else pa.float64())
             arr = pa.array([stats[c.key][e][stat].tolist() for e in episodes], type=ty)
             table = table.add_column(at + j, prefix + stat, arr)
-    _write_like(pf, table, dst)
+    write_like(pf, table, dst)
 
 
 def _stats_position(names: list[str]) -> int:
@@ -478,8 +478,9 @@ def _merged_stats(path: Path, cols: list[_Col], stats: dict[str, dict[int, dict[
     out = dict(old)
     for c in cols:
         agg: dict[str, Any] | None = None
-        for e in sorted(stats[c.key]):  # the recorder's fold: aggregate_stats([running, episode]) per episode
-            ep = {c.key: stats[c.key][e]}
+        for e in sorted(stats[c.key]):  # convert's fold (merge.py): aggregate_stats([running, episode]) per
+            # episode, on the float64 values its stats.json files hold
+            ep = {c.key: {k: v.astype(np.float64) if v.dtype.kind == "f" else v for k, v in stats[c.key][e].items()}}
             agg = ep if agg is None else aggregate_stats([agg, ep])
         if agg is not None:
             out[c.key] = serialize_dict(agg)[c.key]

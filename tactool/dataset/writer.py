@@ -1,8 +1,9 @@
 """Episodes -> a LeRobot v3.0 dataset through lerobot's own writer, streaming frames into its video
 encoders (with back-pressure, never dropping one) and computing the contact gate from the raw frames.
 
-The dataset is built in a hidden staging folder beside the target and moved into place only when it is
-complete, so a failed or interrupted run never leaves a half-written dataset where one is expected.
+Each episode is written as its own finished single-episode dataset in the staging folder (staging.py) and
+the shards are merged with lerobot's aggregate_datasets at the end (merge.py), so a run killed at any moment
+keeps every finished episode and `--resume` picks up from there.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,26 +24,23 @@ import numpy as np
 import numpy.typing as npt
 
 import tactool
-from tactool.dataset import lerobot_compat
-from tactool.dataset import phases as phases_io
+from tactool.dataset import lerobot_compat, merge
 from tactool.dataset.schema import (
     ACTION,
     CONTACT_DELTA,
     CONTACT_GATE,
     CONTACT_RHO,
-    EPISODE_META,
-    MANIFEST,
-    PHASES,
     ROBOT_TYPE,
     SPACEMOUSE,
     STATE,
     TactileStorage,
     build_features,
 )
+from tactool.dataset.staging import SHARD_META, Staging, cleanup_published, staging_dir
 from tactool.episode import STATE_NAMES, Episode
 from tactool.errors import DatasetError, TactoolError
 from tactool.gate import GateParams, GateState, gate
-from tactool.phases import PhaseParams, compute
+from tactool.phases import PhaseParams
 from tactool.roles import FEATURE_KEY, FPS, IMAGE_ROLES
 from tactool.sync import SyncSettings
 
@@ -98,27 +96,87 @@ def write_json(path: Path, obj: Any) -> None:
 
 
 class DatasetWriter:
-    """Write episodes one by one; `close()` publishes the dataset, `abort()` throws it away."""
+    """Write episodes one by one into shards; `close()` merges and publishes them, `abort()` drops the
+    unfinished part and keeps finished episodes for --resume.
 
-    def __init__(self, out: Path, options: WriterOptions, sync: SyncSettings, action_mode: str) -> None:
+    `job` holds the conversion's settings beyond the writer's own (mapping, task); a resume must match it.
+    With `append`, an existing dataset at `out` is the base the new episodes follow.
+    """
+
+    def __init__(self, out: Path, options: WriterOptions, sync: SyncSettings, action_mode: str, *,
+                 job: dict[str, Any] | None = None, resume: bool = False, append: bool = False) -> None:
         self.out = out
         self.opts = options
         self.sync = sync
         self.action_mode = action_mode
-        if out.exists() and not options.overwrite:
-            raise DatasetError(f"{out} already exists (use --overwrite to replace it)")
-        self.staging = out.parent / f".{out.name}.tactool-partial"
-        if self.staging.exists():
-            shutil.rmtree(self.staging)  # left by an earlier run that died: it was never published
+        self.base: Path | None = None
+        self.base_manifest: dict[str, Any] = {}
+        finished_earlier = cleanup_published(out)
+        if append and out.exists() and not (staging_dir(out) / "READY").exists():
+            self.base = out
+            self.base_manifest = merge.read_manifest(out)
+            merge.check_compatible(out, self.base_manifest, self.settings())
+        elif out.exists() and not (options.overwrite or append):
+            why = "the conversion finished, nothing to resume" if resume or finished_earlier else "it is a dataset"
+            raise DatasetError(f"{out} already exists ({why}): use --overwrite to replace it, or --append to add "
+                               "logs to it")
         out.parent.mkdir(parents=True, exist_ok=True)
-        self.ds: Any = None
-        self.features: dict[str, dict[str, Any]] | None = None
+        self.stage = Staging(out, {**self.settings(), **(job or {}), "append": append,
+                                   "overwrite": options.overwrite}, resume=resume, overwrite=options.overwrite)
+        self.staged = self.stage.staged()
+        self.features: dict[str, Any] | None = (
+            merge.comparable(merge.read_info(self.base)["features"]) if self.base is not None else None)
+        self.order: list[Path] = []  # shards in episode order
         self.sources: list[dict[str, Any]] = []
-        self._hashes: list[Future[tuple[int, str]]] = []
+        self.records: list[dict[str, Any]] = []
         self._rgb = self._encoder_config()
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
         self.gate_seconds = 0.0
-        self._gates: list[npt.NDArray[np.float64]] = []  # per episode, for the phases sidecar
+        self.merge_seconds = 0.0
+
+    def settings(self) -> dict[str, Any]:
+        """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
+        return jsonable({
+            "gate": self.opts.gate.to_dict(), "gate_resize": self.opts.gate_resize,
+            "tactile_storage": self.opts.tactile_storage, "vcodec": self.opts.vcodec, "crf": self.opts.crf,
+            "phases": self.opts.phases.to_dict(), "sync": self.sync.to_dict(), "action_mode": self.action_mode,
+        })
+
+    @property
+    def base_episodes(self) -> int:
+        return len(self.base_manifest.get("sources", [])) if self.base is not None else 0
+
+    def in_base(self, sha: str) -> int | None:
+        """Episode index of a log with this hash in the dataset appended to, if it is there."""
+        for s in self.base_manifest.get("sources", []) if self.base is not None else []:
+            if s.get("sha256") == sha:
+                return int(s["episode_index"])
+        return None
+
+    def reuse(self, sha: str, path: Path) -> dict[str, Any] | None:
+        """The record of a finished shard of this log (from an interrupted run), now in episode order."""
+        meta = self.staged.get(sha)
+        if meta is None:
+            return None
+        return self._add(self.stage.shards / sha, meta, path)
+
+    def _add(self, shard: Path, meta: dict[str, Any], path: Path) -> dict[str, Any]:
+        index = self.base_episodes + len(self.order)
+        if self.features is None:
+            self.features = meta["features"]
+        elif meta["features"] != self.features:
+            diff = sorted(k for k in meta["features"].keys() | self.features.keys()
+                          if meta["features"].get(k) != self.features.get(k))
+            raise DatasetError(f"{path}: features differ from the dataset's first episode "
+                               f"({', '.join(diff)}); convert it into a separate dataset")
+        record = {**meta["record"], "episode_index": index,
+                  "source": {**meta["record"]["source"], "path": str(path)}}
+        self.order.append(shard)
+        self.records.append(record)
+        self.sources.append({"path": str(path), "format": meta["record"]["source"]["format"],
+                             "episode_index": index, "mapping": meta["record"]["mapping"],
+                             "size_bytes": meta["size_bytes"], "sha256": meta["sha256"]})
+        return record
 
     def _encoder_config(self) -> Any:
         """lerobot's RGB encoder settings with the chosen codec; a bad codec fails here, before any log."""
@@ -132,33 +190,38 @@ class DatasetWriter:
         except ValueError as err:
             raise DatasetError(f"--vcodec {self.opts.vcodec}: {err}") from err
 
-    def _create(self, features: dict[str, dict[str, Any]]) -> None:
+    def _create(self, root: Path, features: dict[str, dict[str, Any]]) -> Any:
         lerobot_compat.quiet_encoders()
         n_videos = sum(1 for f in features.values() if f["dtype"] == "video")
         # All videos encode at once, one encoder each: sharing the cores among them beats every encoder
         # starting a thread per core (measured on 2 cores, 4 videos: 12% less wall time than the codec default).
         threads = self.opts.encoder_threads or max(1, (os.cpu_count() or 1) // max(1, n_videos))
         cls = lerobot_compat.dataset_class()
-        self.ds = cls.create(
-            repo_id=f"local/{self.out.name}", fps=FPS, features=features, root=self.staging,
+        return cls.create(
+            repo_id=f"local/{self.out.name}", fps=FPS, features=features, root=root,
             robot_type=ROBOT_TYPE, use_videos=True, video_backend=lerobot_compat.video_backend(),
             rgb_encoder=self._rgb, streaming_encoding=True, encoder_threads=threads,
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
         )
-        self.features = features
 
     def write_episode(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
-                      on_frame: Callable[[int], None] | None = None) -> dict[str, Any]:
-        """Stream one episode into the dataset; on any error nothing of it remains."""
+                      on_frame: Callable[[int], None] | None = None,
+                      digest: tuple[int, str] | None = None) -> dict[str, Any]:
+        """Stream one episode into a shard of its own; on any error nothing of it remains.
+        `digest` is the log's (size, sha256) when the caller hashed it already."""
         gate_state = GateState(self.opts.gate, self.opts.gate_resize)
         rho = np.zeros(ep.length)
         delta = np.zeros((ep.length, 2))
         started = time.perf_counter()
-        digest = self._pool.submit(sha256_of, ep.source_path)  # overlaps with this episode's encoding
+        hashed = self._pool.submit(sha256_of, ep.source_path) if digest is None else None  # overlaps encoding
+        tmp = self.stage.new_tmp()
+        ds: Any = None
+        feats: dict[str, dict[str, Any]] = {}
         try:
             for k, fr in enumerate(frames):
                 if k == 0:
-                    self._ensure_features(ep, fr)
+                    feats = self._check_features(ep, fr)
+                    ds = self._create(tmp, feats)
                 # CPU time of this thread: wall time here would count waits for the GIL, which the video
                 # encoder threads hold in turn, as gate time.
                 t0 = time.thread_time()
@@ -170,54 +233,52 @@ class DatasetWriter:
                 frame[STATE] = ep.state[k]
                 frame[ACTION] = ep.action[k]
                 frame[SPACEMOUSE] = ep.spacemouse[k]
-                if self.features is not None and CONTACT_RHO in self.features:
+                if CONTACT_RHO in feats:
                     frame[CONTACT_DELTA] = delta[k].astype(np.float32)
                     frame[CONTACT_RHO] = np.array([r], dtype=np.float32)
                     frame[CONTACT_GATE] = np.array([g], dtype=np.float32)
                 frame["task"] = ep.task
-                self.ds.add_frame(frame)
+                ds.add_frame(frame)
                 if on_frame is not None:
                     on_frame(k + 1)
-            if self.ds is None or self.ds.writer.episode_buffer["size"] != ep.length:
-                got = 0 if self.ds is None else self.ds.writer.episode_buffer["size"]
+            if ds is None or ds.writer.episode_buffer["size"] != ep.length:
+                got = 0 if ds is None else ds.writer.episode_buffer["size"]
                 raise DatasetError(f"{ep.source_path}: {got} frames read, the grid has {ep.length}")
-            index = int(self.ds.meta.total_episodes)
-            self.ds.save_episode()
-        except BaseException:
-            if self.ds is not None:
-                self.ds.clear_episode_buffer()
+            ds.save_episode()
+            ds.finalize()
+            size, sha = hashed.result() if hashed is not None else (digest or (0, ""))
+        except BaseException as err:
+            if ds is not None:
+                _close_quietly(ds)
+            shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(err, OSError) and hashed is not None and hashed.done() and hashed.exception():
+                raise DatasetError(f"{ep.source_path}: cannot read it for its sha256: {err}") from err
             raise
-        if self.features is not None and CONTACT_RHO in self.features:
-            # the float32 values the parquet holds, so readers recomputing phases from it agree
-            self._gates.append(gate(rho, self.opts.gate).astype(np.float32).astype(np.float64))
-        record = self._episode_record(ep, index, rho, delta, time.perf_counter() - started)
-        write_json(self.staging / EPISODE_META.format(index=index), record)
-        self._hashes.append(digest)
-        self.sources.append({"path": str(ep.source_path), "format": ep.source_format, "episode_index": index,
-                             "mapping": ep.mapping})
-        return record
+        record = self._episode_record(ep, rho, delta, time.perf_counter() - started)
+        meta = {"sha256": sha, "size_bytes": size, "features": merge.comparable(feats), "record": record}
+        write_json(tmp / SHARD_META, meta)
+        shard = self.stage.keep_shard(tmp, sha)
+        self.staged[sha] = meta
+        return self._add(shard, meta, ep.source_path)
 
-    def _ensure_features(self, ep: Episode, fr: dict[str, npt.NDArray[np.uint8]]) -> None:
+    def _check_features(self, ep: Episode, fr: dict[str, npt.NDArray[np.uint8]]) -> dict[str, dict[str, Any]]:
         shapes = {r: tuple(int(x) for x in fr[r].shape) for r in IMAGE_ROLES if r in fr}
         feats = build_features(shapes, ep.action_names, self.opts.tactile_storage)  # type: ignore[arg-type]
-        if self.ds is None:
-            self._create(feats)
-            return
-        assert self.features is not None
-        if feats != self.features:
-            diff = sorted({k for k in feats.keys() | self.features.keys()
-                           if feats.get(k) != self.features.get(k)})
+        have = merge.comparable(feats)
+        if self.features is not None and have != self.features:
+            diff = sorted({k for k in have.keys() | self.features.keys() if have.get(k) != self.features.get(k)})
             raise DatasetError(f"{ep.source_path}: features differ from the dataset's first episode "
                                f"({', '.join(diff)}); convert it into a separate dataset")
+        return feats
 
-    def _episode_record(self, ep: Episode, index: int, rho: npt.NDArray[np.float64],
-                        delta: npt.NDArray[np.float64], seconds: float) -> dict[str, Any]:
+    def _episode_record(self, ep: Episode, rho: npt.NDArray[np.float64], delta: npt.NDArray[np.float64],
+                        seconds: float) -> dict[str, Any]:
         skew = ep.skew_ms
         g = self.opts.gate
         tail = rho[1:] if len(rho) > 1 else rho
         gv = gate(tail, g)  # over t >= 1, as tactool stats and the paper
         return {
-            "episode_index": index,
+            "episode_index": None,  # set when the episode takes its place in the dataset
             "source": {"path": str(ep.source_path), "format": ep.source_format},
             "task": ep.task,
             "length": ep.length,
@@ -227,6 +288,7 @@ class DatasetWriter:
             "success": ep.meta.get("success"),
             "operator": ep.meta.get("operator"),
             "notes": ep.meta.get("notes", []),
+            **({"salvaged": ep.meta["salvaged"]} if "salvaged" in ep.meta else {}),
             "streams": {role: {"topic": p.topic, "msgtype": p.msgtype, "encoding": p.encoding,
                                "stamps": p.stamp_source, "stamps_reason": p.stamp_reason, **p.quality}
                         for role, p in ep.images.items()},
@@ -240,22 +302,32 @@ class DatasetWriter:
         }
 
     def close(self, rejected: list[dict[str, str]], extra: dict[str, Any] | None = None) -> Path:
-        """Finalize parquet footers, write the manifest and publish the dataset at `out`."""
-        if self.ds is None or int(self.ds.meta.total_episodes) == 0:
+        """Merge the shards (after the dataset appended to), write tactool's sidecars and publish."""
+        self._pool.shutdown()
+        if not self.order:
             self.abort()
             raise TactoolError("no episode was converted; nothing written")
-        self.ds.finalize()
-        for src, fut in zip(self.sources, self._hashes, strict=True):
-            try:
-                src["size_bytes"], src["sha256"] = fut.result()
-            except OSError as err:
-                self.abort()
-                raise DatasetError(f"{src['path']}: cannot read it for its sha256: {err}") from err
-        self._pool.shutdown()
-        manifest = {
+        if not self.stage.ready:
+            t0 = time.perf_counter()
+            manifest = self._manifest(rejected, extra or {})
+            merge.merge(self.stage.final, self.base, self.order, self.records, manifest, self.opts.phases)
+            self.stage.mark_ready()
+            self.merge_seconds = time.perf_counter() - t0
+        return self.stage.publish()
+
+    def _manifest(self, rejected: list[dict[str, str]], extra: dict[str, Any]) -> dict[str, Any]:
+        now = datetime.now(UTC).isoformat(timespec="seconds")
+        if self.base is not None:
+            old = self.base_manifest
+            added = [self.base_episodes, self.base_episodes + len(self.order)]
+            history = [*old.get("history", []),
+                       {"op": "append", "utc": now, "tactool_version": tactool.__version__, "episodes": added}]
+            return {**old, "sources": [*old.get("sources", []), *self.sources],
+                    "rejected": [*old.get("rejected", []), *rejected], "history": history, **extra}
+        return {
             "tactool_version": tactool.__version__,
             "lerobot_version": lerobot_compat.lerobot_version(),
-            "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "created_utc": now,
             "gate": self._gate_section(),
             "sync": self.sync.to_dict(),
             "state_names": list(STATE_NAMES),
@@ -264,15 +336,8 @@ class DatasetWriter:
             "video": {"vcodec": self.opts.vcodec, "crf": self.opts.crf},
             "sources": self.sources,
             "rejected": rejected,
-            **(extra or {}),
+            **extra,
         }
-        write_json(self.staging / MANIFEST, manifest)
-        if self._gates:
-            ei = np.concatenate([np.full(len(g), i, dtype=np.int64) for i, g in enumerate(self._gates)])
-            fi = np.concatenate([np.arange(len(g), dtype=np.int64) for g in self._gates])
-            phases_io.write(self.staging / PHASES, ei, fi,
-                            compute(ei, np.concatenate(self._gates), self.opts.phases), self.opts.phases)
-        return self._publish()
 
     def _gate_section(self) -> dict[str, Any]:
         sec: dict[str, Any] = {
@@ -284,24 +349,21 @@ class DatasetWriter:
             sec["calibration"] = self.opts.gate_calibration
         return sec
 
-    def _publish(self) -> Path:
-        old = None
-        if self.out.exists():
-            old = self.out.parent / f".{self.out.name}.tactool-old"
-            if old.exists():
-                shutil.rmtree(old)
-            self.out.rename(old)
-        self.staging.rename(self.out)
-        if old is not None:
-            shutil.rmtree(old)
-        return self.out
-
     def abort(self) -> None:
-        if self.ds is not None and self.ds.writer is not None:
-            try:
-                self.ds.clear_episode_buffer()
-                self.ds.finalize()
-            except Exception:
-                pass
+        """Drop the unfinished part; finished episodes stay in the staging folder for --resume."""
         self._pool.shutdown(wait=True)
-        shutil.rmtree(self.staging, ignore_errors=True)
+        self.stage.discard_work()
+
+    @property
+    def kept(self) -> int:
+        """Finished episodes an interrupted run leaves for --resume."""
+        return len(self.stage.staged()) if self.stage.root.exists() else 0
+
+
+def _close_quietly(ds: Any) -> None:
+    """Stop a shard's encoders after a failure; the shard is deleted, so errors here do not matter."""
+    try:
+        ds.clear_episode_buffer()
+        ds.finalize()
+    except Exception:
+        pass

@@ -1,0 +1,149 @@
+"""Finished single-episode shards (after an existing dataset, for --append) -> one dataset, with lerobot's
+aggregate_datasets for the data, videos, episode metadata and stats, then tactool's sidecars."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tactool.dataset import phases as phases_io
+from tactool.dataset.schema import CONTACT_GATE, EPISODE_META, MANIFEST, PHASES, TACTOOL_META
+from tactool.errors import DatasetError
+from tactool.phases import PhaseParams, compute
+
+INFO = "meta/info.json"
+_LEROBOT_INDEX = ("timestamp", "frame_index", "episode_index", "index", "task_index")
+
+
+def read_info(root: Path) -> dict[str, Any]:
+    try:
+        info: dict[str, Any] = json.loads((root / INFO).read_text())
+    except (OSError, ValueError) as err:
+        raise DatasetError(f"{root / INFO}: not a readable LeRobot info file: {err}") from err
+    return info
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    path = root / MANIFEST
+    if not path.is_file():
+        raise DatasetError(f"{root}: --append needs a dataset tactool converted ({MANIFEST} is missing)")
+    try:
+        manifest: dict[str, Any] = json.loads(path.read_text())
+    except ValueError as err:
+        raise DatasetError(f"{path}: not valid JSON: {err}") from err
+    return manifest
+
+
+def comparable(features: dict[str, Any]) -> dict[str, Any]:
+    """Features as what decides whether two episodes fit one dataset: dtype, shape and names (lerobot adds
+    codec details and index columns of its own to info.json)."""
+    return {k: {"dtype": f["dtype"], "shape": list(f["shape"]), "names": f.get("names")}
+            for k, f in features.items() if k not in _LEROBOT_INDEX}
+
+
+def check_compatible(root: Path, manifest: dict[str, Any], settings: dict[str, Any]) -> None:
+    """New episodes must be made as the dataset's were, or its gate and phases would mean two things."""
+    gate = manifest.get("gate", {})
+    res = gate.get("resolution")
+    have = {
+        "gate": gate.get("params"),
+        "gate_resize": None if res in (None, "raw") else int(str(res).split("x")[0]),
+        "tactile_storage": manifest.get("tactile_storage"),
+        "vcodec": manifest.get("video", {}).get("vcodec"),
+        "crf": manifest.get("video", {}).get("crf"),
+        "phases": gate.get("phases"),
+        "sync": manifest.get("sync"),
+        "action_mode": manifest.get("action", {}).get("mode"),
+    }
+    diff = [f"{k}: {have[k]!r} in the dataset, {settings[k]!r} now" for k in have
+            if k in settings and have[k] is not None and have[k] != settings[k]]
+    if diff:
+        raise DatasetError(f"{root}: --append: this run's settings differ from the dataset's ({'; '.join(diff)}); "
+                           "use the dataset's settings or convert into a new dataset")
+
+
+def merge(final: Path, base: Path | None, shards: list[Path], records: list[dict[str, Any]],
+          manifest: dict[str, Any], phase_params: PhaseParams) -> None:
+    """Build the dataset at `final` (which must not exist): base's episodes first, then the shards'."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    roots = ([base] if base is not None else []) + shards
+    # lerobot draws tqdm bars on stderr for every source; tactool shows its own progress
+    with contextlib.redirect_stderr(io.StringIO()):
+        aggregate_datasets([f"local/{r.name}" for r in roots], f"local/{final.name}", roots=roots,
+                           aggr_root=final)
+    if base is not None:
+        for f in sorted((base / TACTOOL_META).rglob("*")):
+            rel = f.relative_to(base)
+            if f.is_file() and str(rel) not in (MANIFEST, PHASES):
+                (final / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(f, final / rel)
+    from tactool.dataset.writer import write_json
+
+    for rec in records:
+        write_json(final / EPISODE_META.format(index=rec["episode_index"]), rec)
+    write_json(final / MANIFEST, manifest)
+    _restore_data_schema(final)
+    _fold_stats(final, roots)
+    _write_phases(final, phase_params)
+
+
+def _restore_data_schema(root: Path) -> None:
+    """aggregate_datasets rewrites data files through pandas, which turns lerobot's fixed-size lists into
+    variable lists and drops the `huggingface` schema metadata; give the files back the schema lerobot's
+    recorder writes (same values, same row groups)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    from tactool.dataset.edit import write_like
+    from tactool.dataset.reader import data_files
+
+    feats = {k: {**v, "shape": tuple(v["shape"])} for k, v in read_info(root)["features"].items()
+             if v["dtype"] != "video"}
+    target = get_hf_features_from_features(feats).arrow_schema
+    for f in data_files(root):
+        pf = pq.ParquetFile(f)
+        have = pf.schema_arrow
+        want = pa.schema([target.field(n) for n in have.names], metadata=target.metadata)
+        if have.equals(want, check_metadata=True):
+            continue
+        tmp = f.with_name(f".{f.name}.tmp")
+        write_like(pf, pf.read().cast(want), tmp)
+        tmp.replace(f)
+
+
+def _fold_stats(root: Path, parts: list[Path]) -> None:
+    """meta/stats.json folded part by part, aggregate_stats([running, next]), as lerobot's recorder folds
+    episode by episode: a shard's stats are its episode's, and an appended-to dataset's are the fold of its
+    episodes so far, so a dataset grown by --append gets the stats of one run bit for bit. (aggregate_datasets
+    combines all parts at once, which differs in the last bits.)"""
+    from lerobot.datasets.compute_stats import aggregate_stats
+    from lerobot.datasets.io_utils import load_stats, write_stats
+
+    agg: dict[str, Any] | None = None
+    for part in parts:
+        stats = load_stats(part)
+        if stats is None:
+            raise DatasetError(f"{part}: no meta/stats.json")
+        agg = stats if agg is None else aggregate_stats([agg, stats])
+    if agg is not None:
+        write_stats(agg, root)
+
+
+def _write_phases(root: Path, params: PhaseParams) -> None:
+    from tactool.dataset.reader import read_columns
+
+    if CONTACT_GATE not in read_info(root)["features"]:
+        return
+    cols = read_columns(root, [CONTACT_GATE])
+    ei, fi = cols["episode_index"].astype(np.int64), cols["frame_index"].astype(np.int64)
+    # the float32 values the parquet holds, so readers recomputing phases from it agree
+    g = cols[CONTACT_GATE].reshape(len(ei), -1)[:, 0].astype(np.float64)
+    phases_io.write(root / PHASES, ei, fi, compute(ei, g, params), params)
