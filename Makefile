@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tactool-installed
 
-.PHONY: venv demo test lint typecheck unit browser bench clean
+.PHONY: venv demo test lint typecheck unit browser bench fuzz clean
 
 venv: $(STAMP)
 
@@ -31,6 +31,10 @@ unit: venv browser
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
 
 test: lint typecheck unit
+
+# Nightly-style fuzzing of the decoders (over 10,000 generated messages; `make unit` runs a quick subset).
+fuzz: venv
+	HYPOTHESIS_PROFILE=nightly HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q tests/test_fuzz.py
 
 bench: venv
 	$(BIN)/python benchmarks/convert.py

@@ -40,6 +40,14 @@ class SourceError(TactoolError):
         super().__init__(f"{', '.join(where)}: {reason}")
 
 
+class MessageError(TactoolError, ValueError):
+    """A message's fields cannot be decoded. The decoders do not know the file, topic or index; callers add
+    them (a DecodeError in ingest). Also a ValueError, which is what those callers have always caught."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(one_line(reason))
+
+
 class DecodeError(SourceError):
     """A message cannot be turned into an array."""
 

@@ -52,3 +52,16 @@ def lossless_dataset(tmp_path_factory: pytest.TempPathFactory, small_logs: list[
                   ConvertOptions(writer=WriterOptions(tactile_storage="image")))
     assert res.rejected == [] and res.out is not None
     return res.out
+
+
+# Hypothesis profiles for tests/test_fuzz.py: "ci" (default) is quick and the same every run; "nightly"
+# (HYPOTHESIS_PROFILE=nightly, `make fuzz`) explores fresh inputs, over 10,000 generated messages in all.
+# No example database: it would be a .hypothesis folder in the checkout; failures print their reproducer.
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+_SLOW_OK = [HealthCheck.too_slow, HealthCheck.data_too_large]  # image-sized examples are slow and big by design
+settings.register_profile("ci", max_examples=200, derandomize=True, deadline=None, database=None,
+                          suppress_health_check=_SLOW_OK)
+settings.register_profile("nightly", max_examples=1000, deadline=None, database=None, print_blob=True,
+                          suppress_health_check=_SLOW_OK)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))

@@ -16,6 +16,7 @@ from tactool.decode import decode_image, decode_lowdim, image_meta, is_image_typ
 from tactool.errors import SourceError, TactoolError
 from tactool.inspect_log import inspect_log
 from tactool.sources import find_logs, open_log
+from tactool.sources.mcap import McapSource
 
 SHARED = Path(os.environ.get("TACTOOL_SHARED", Path(__file__).resolve().parents[2] / "shared"))
 REFDATA = SHARED / "refdata"
@@ -131,3 +132,68 @@ def test_mcap_conformance_counts() -> None:
                 assert path.name in str(err) and "not supported" in str(err)
             else:
                 assert read == Counter({k: v for k, v in got.items() if v})
+
+
+def _conformance_expected(json_path: Path) -> tuple[dict[int, tuple[object, ...]], dict[int, tuple[object, ...]],
+                                                    list[tuple[object, ...]]]:
+    """({schema id: (name, encoding, data)}, {channel id: (topic, message encoding, schema id, metadata)},
+    messages as (channel id, topic, message encoding, schema name, schema encoding, sequence, log time, publish
+    time, data)) from a conformance listing. Numbers are strings and byte fields lists of strings there."""
+    schemas: dict[int, tuple[object, ...]] = {}
+    channels: dict[int, tuple[object, ...]] = {}
+    messages: list[tuple[object, ...]] = []
+    for rec in json.loads(json_path.read_text())["records"]:
+        f = dict(rec["fields"])
+        if rec["type"] == "Schema":
+            entry: tuple[object, ...] = (f["name"], f["encoding"], bytes(int(b) for b in f["data"]))
+            # The summary repeats schemas and channels ("rsh", "rch"); a repeat must be identical.
+            assert schemas.setdefault(int(f["id"]), entry) == entry, json_path.name
+        elif rec["type"] == "Channel":
+            entry = (f["topic"], f["message_encoding"], int(f["schema_id"]), dict(f["metadata"]))
+            assert channels.setdefault(int(f["id"]), entry) == entry, json_path.name
+        elif rec["type"] == "Message":
+            cid = int(f["channel_id"])
+            topic, enc, sid, _ = channels[cid]
+            name, senc = (schemas[sid][0], schemas[sid][1]) if sid else (None, None)
+            messages.append((cid, topic, enc, name, senc, int(f["sequence"]), int(f["log_time"]),
+                             int(f["publish_time"]), bytes(int(b) for b in f["data"])))
+    return schemas, channels, messages
+
+
+def _first_difference(got: list[tuple[object, ...]], want: list[tuple[object, ...]]) -> str:
+    for i, (a, b) in enumerate(zip(got, want, strict=False)):
+        if a != b:
+            return f"message {i}: read {a}, expected {b}"
+    return f"read {len(got)} messages, expected {len(want)}"
+
+
+def test_mcap_conformance_records() -> None:
+    """Every schema, channel and message of each conformance file, as tactool reads it, against its listing.
+
+    The listing gives records in file order (chunk contents in place). tactool yields messages in log-time
+    order with ties in file order, by the indexed reader or the stream fallback alike, so the expected sequence
+    is the listing's messages stably sorted by log time; comparing sequences (not sets) checks that order too
+    (TenMessages is written out of log-time order with a tie).
+    """
+    files = sorted((REFDATA / "mcap_conformance").rglob("*.mcap"))
+    assert len(files) == 416
+    paths: Counter[str] = Counter()
+    for path in files:
+        rel = path.relative_to(REFDATA)
+        schemas, channels, messages = _conformance_expected(path.with_suffix(".json"))
+        with McapSource(path) as src:
+            got_schemas = {i: (s.name, s.encoding, bytes(s.data)) for i, s in src.schemas().items()}
+            got_channels = {i: (c.topic, c.message_encoding, c.schema_id, dict(c.metadata))
+                            for i, c in src.channels().items()}
+            got = [(m.channel_id, m.topic, m.message_encoding, m.schema_name, m.schema_encoding, m.sequence,
+                    m.log_time_ns, m.publish_time_ns, bytes(m.data), m.index) for m in src.raw_messages()]
+            paths["stream" if any("read as a stream" in n for n in src.notes) else "index"] += 1
+        assert got_schemas == schemas, f"{rel}: schemas {got_schemas}, expected {schemas}"
+        assert got_channels == channels, f"{rel}: channels {got_channels}, expected {channels}"
+        per_topic: Counter[object] = Counter()
+        want = []
+        for m in sorted(messages, key=lambda m: m[6]):  # stable: ties keep file order
+            want.append((*m, per_topic[m[1]]))  # and each message's index within its topic
+            per_topic[m[1]] += 1
+        assert got == want, f"{rel}: {_first_difference(got, want)}"
+    assert paths["index"] and paths["stream"], paths  # both reading paths were checked (36 and 380 files today)

@@ -1,5 +1,6 @@
-"""Message objects -> numpy, one registry keyed by message type."""
+"""Message objects -> numpy, one registry keyed by message type. Malformed messages raise MessageError."""
 
+from tactool.decode.check import MessageError
 from tactool.decode.registry import (
     decode_image,
     decode_lowdim,
@@ -16,6 +17,7 @@ __all__ = [
     "ImageMeta",
     "JointSample",
     "JoySample",
+    "MessageError",
     "RobotSample",
     "TwistSample",
     "decode_image",

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from tactool.decode.check import MessageError, get, integer, show
 from tactool.decode.types import ImageMeta
 
 MAX_SIDE = 16384  # larger than any camera or tactile sensor; beyond it the header is damaged
@@ -40,25 +41,46 @@ COMPRESSED_FORMATS = ("jpeg", "png")
 Image = npt.NDArray[np.uint8]
 
 
-def as_bytes(data: Any) -> npt.NDArray[np.uint8]:
-    """A flat uint8 view of a message's `data` field, whatever container the deserialiser chose."""
-    if isinstance(data, np.ndarray):
-        return data.reshape(-1).view(np.uint8) if data.dtype.itemsize == 1 else data.astype(np.uint8).reshape(-1)
-    if isinstance(data, bytes | bytearray | memoryview):
+def as_bytes(data: Any, what: str = "image data") -> npt.NDArray[np.uint8]:
+    """A flat uint8 view of a message's `data` field, whatever container the deserialiser chose: a numpy array
+    (rosbags), bytes (mcap_ros2), a memoryview or a list of byte values. Wider integer arrays are accepted when
+    every value is a byte; anything else would be wrapped modulo 256 or fail inside numpy."""
+    if isinstance(data, bytes | bytearray):
         return np.frombuffer(data, dtype=np.uint8)
-    return np.asarray(data, dtype=np.uint8).reshape(-1)
+    if isinstance(data, memoryview):
+        return np.frombuffer(data if data.c_contiguous else data.tobytes(), dtype=np.uint8)
+    if isinstance(data, np.ndarray):
+        arr = data
+    elif isinstance(data, list | tuple):
+        try:
+            arr = np.asarray(data)
+        except (ValueError, TypeError, OverflowError) as err:  # numpy's answer to ragged or mixed lists
+            raise MessageError(f"{what} is not a sequence of byte values ({err})") from None
+    else:
+        raise MessageError(f"{what} is {show(data)}, expected bytes")
+    if arr.dtype.kind in "uib" and arr.dtype.itemsize == 1:
+        return np.ascontiguousarray(arr).reshape(-1).view(np.uint8)
+    if arr.dtype.kind in "ui" and (arr.size == 0 or (int(arr.min()) >= 0 and int(arr.max()) <= 255)):
+        return arr.astype(np.uint8).reshape(-1)
+    if arr.dtype.kind in "ui":
+        raise MessageError(f"{what} holds {arr.dtype} values outside 0..255, expected bytes")
+    raise MessageError(f"{what} holds {arr.dtype} values, expected bytes")
 
 
-def _check_side(width: int, height: int) -> None:
+def check_side(width: int, height: int) -> None:
     if width <= 0 or height <= 0:
-        raise ValueError(f"image has no pixels ({width}x{height})")
+        raise MessageError(f"image has no pixels ({width}x{height})")
     if width > MAX_SIDE or height > MAX_SIDE:
-        raise ValueError(f"image size {width}x{height} is beyond {MAX_SIDE} px a side: the header looks damaged")
+        raise MessageError(f"image size {width}x{height} is beyond {MAX_SIDE} px a side: the header looks damaged")
 
 
 def raw_meta(msg: Any) -> ImageMeta:
-    width, height, encoding = int(msg.width), int(msg.height), str(msg.encoding)
-    _check_side(width, height)
+    width = integer(get(msg, "width", "Image"), "Image.width")
+    height = integer(get(msg, "height", "Image"), "Image.height")
+    encoding = get(msg, "encoding", "Image")
+    if not isinstance(encoding, str):
+        raise MessageError(f"Image.encoding is {show(encoding)}, expected text")
+    check_side(width, height)
     return ImageMeta(width=width, height=height, encoding=encoding)
 
 
@@ -67,21 +89,21 @@ def decode_raw(msg: Any) -> Image:
     w, h = meta.width or 0, meta.height or 0
     spec = _RAW.get(meta.encoding.lower())
     if spec is None:
-        raise ValueError(f"unsupported image encoding {meta.encoding!r}; supported: {', '.join(RAW_ENCODINGS)} "
-                         f"and CompressedImage {'/'.join(COMPRESSED_FORMATS)}")
+        raise MessageError(f"unsupported image encoding {meta.encoding!r}; supported: {', '.join(RAW_ENCODINGS)} "
+                           f"and CompressedImage {'/'.join(COMPRESSED_FORMATS)}")
     bpp, code = spec
-    step = int(msg.step)
+    step = integer(get(msg, "step", "Image"), "Image.step")
     if step < w * bpp:
-        raise ValueError(f"row step {step} is shorter than width {w} x {bpp} bytes ({meta.encoding})")
-    buf = as_bytes(msg.data)
+        raise MessageError(f"row step {step} is shorter than width {w} x {bpp} bytes ({meta.encoding})")
+    buf = as_bytes(get(msg, "data", "Image"), "Image.data")
     if buf.size != h * step:
-        raise ValueError(f"image data has {buf.size} bytes, expected height x step = {h} x {step} = {h * step}")
+        raise MessageError(f"image data has {buf.size} bytes, expected height x step = {h} x {step} = {h * step}")
     rows = buf.reshape(h, step)[:, : w * bpp]  # drop row padding
     pixels = rows.reshape(h, w, bpp) if bpp > 1 else rows.reshape(h, w)
     if code is None:
         return np.array(pixels, dtype=np.uint8, order="C")  # a copy: the message buffer may be read-only
     if bpp == 2 and w % 2:
-        raise ValueError(f"{meta.encoding} needs an even width, got {w}")
+        raise MessageError(f"{meta.encoding} needs an even width, got {w}")
     out = cv2.cvtColor(np.ascontiguousarray(pixels), code)
     return np.ascontiguousarray(out)
 
@@ -95,41 +117,75 @@ def _container(data: npt.NDArray[np.uint8]) -> str | None:
     return None
 
 
-def probe_size(data: npt.NDArray[np.uint8] | bytes) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header without decoding pixels; None when not found."""
-    buf = bytes(data[:65536])
-    if buf.startswith(b"\x89PNG\r\n\x1a\n") and len(buf) >= 24 and buf[12:16] == b"IHDR":
-        w, h = struct.unpack(">II", buf[16:24])
-        return int(w), int(h)
-    if not buf.startswith(b"\xff\xd8"):
-        return None
-    pos = 2
-    while pos + 9 < len(buf):
-        if buf[pos] != 0xFF:
+# Start-of-frame markers (all coding processes); the frame size follows their length and precision bytes.
+_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
+
+
+def _jpeg_size(buf: bytes) -> tuple[int, int] | None:
+    """(width, height) of the frame header as libjpeg finds it, so that the size checked is the size decoded:
+    bytes between segments are skipped (libjpeg warns of "extraneous bytes" and goes on), and so are 0xFF fill
+    bytes and FF00 pairs. None when no frame header comes before the first scan or the end of `buf`."""
+    pos, n = 2, len(buf)
+    while True:
+        ff = buf.find(b"\xff", pos)
+        if ff < 0:
             return None
-        marker = buf[pos + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # markers without a length
-            pos += 2
+        pos = ff + 1
+        while pos < n and buf[pos] == 0xFF:
+            pos += 1
+        if pos >= n:
+            return None
+        marker = buf[pos]
+        pos += 1
+        if marker == 0x00 or marker == 0x01 or 0xD0 <= marker <= 0xD7:  # not a marker / markers without a length
             continue
-        (length,) = struct.unpack(">H", buf[pos + 2 : pos + 4])
-        if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-            h, w = struct.unpack(">HH", buf[pos + 5 : pos + 9])
+        if marker in (0xD8, 0xD9, 0xDA):  # SOI again, EOI, or a scan before any frame: libjpeg gives up
+            return None
+        if pos + 7 > n:
+            return None
+        if marker in _SOF:
+            return int.from_bytes(buf[pos + 5 : pos + 7], "big"), int.from_bytes(buf[pos + 3 : pos + 5], "big")
+        length = int.from_bytes(buf[pos : pos + 2], "big")
+        if length < 2:
+            return None
+        pos += length
+
+
+def probe_size(data: npt.NDArray[np.uint8] | bytes, limit: int | None = 65536) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding pixels, looking at the first `limit` bytes
+    (all when None); None when not found."""
+    buf = bytes(data if limit is None else data[:limit])
+    if buf.startswith(b"\x89PNG\r\n\x1a\n"):
+        if len(buf) >= 24 and buf[12:16] == b"IHDR":  # libpng refuses a stream whose first chunk is not IHDR
+            w, h = struct.unpack(">II", buf[16:24])
             return int(w), int(h)
-        pos += 2 + length
+        return None
+    if buf.startswith(b"\xff\xd8"):
+        return _jpeg_size(buf)
     return None
 
 
+def _format(msg: Any) -> str:
+    """CompressedImage.format, lower case; it is only a hint (the bytes say what they are), so it may be empty."""
+    fmt = getattr(msg, "format", None)
+    if fmt is None:
+        return ""
+    if not isinstance(fmt, str):
+        raise MessageError(f"CompressedImage.format is {show(fmt)}, expected text")
+    return fmt.lower()
+
+
 def _compressed_kind(msg: Any) -> tuple[str, npt.NDArray[np.uint8]]:
-    fmt = str(getattr(msg, "format", "") or "").lower()
-    data = as_bytes(msg.data)
+    fmt = _format(msg)
+    data = as_bytes(get(msg, "data", "CompressedImage"), "CompressedImage.data")
     if "compresseddepth" in fmt:
-        raise ValueError(f"unsupported CompressedImage format {fmt!r} (depth); supported: "
-                         f"{', '.join(COMPRESSED_FORMATS)}")
+        raise MessageError(f"unsupported CompressedImage format {fmt!r} (depth); supported: "
+                           f"{', '.join(COMPRESSED_FORMATS)}")
     kind = _container(data)
     if kind is None:
         said = next((k for k in COMPRESSED_FORMATS if k in fmt or (k == "jpeg" and "jpg" in fmt)), None)
         what = f"is not a valid {said} stream" if said else f"has unsupported format {fmt or '(empty)'!r}"
-        raise ValueError(f"CompressedImage {what}; supported: {', '.join(COMPRESSED_FORMATS)}")
+        raise MessageError(f"CompressedImage {what}; supported: {', '.join(COMPRESSED_FORMATS)}")
     return kind, data
 
 
@@ -138,25 +194,34 @@ def compressed_meta(msg: Any) -> ImageMeta:
     size = probe_size(data)
     if size is None:
         return ImageMeta(width=None, height=None, encoding=kind)
-    _check_side(*size)
+    check_side(*size)
     return ImageMeta(width=size[0], height=size[1], encoding=kind)
 
 
 def decode_encoded(data: npt.NDArray[np.uint8] | bytes, kind: str, *, swap: bool = True) -> Image:
-    """PNG/JPEG bytes -> RGB. `swap` False when the encoder was handed RGB-ordered pixels."""
+    """PNG/JPEG bytes -> RGB. `swap` False when the encoder was handed RGB-ordered pixels.
+
+    The frame size is read from the whole header before decoding: OpenCV allocates whatever a header declares
+    (up to 2**30 pixels), so a few damaged bytes could otherwise cost gigabytes."""
     arr = data if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
-    size = probe_size(arr)
-    if size is not None:
-        _check_side(*size)
+    container = _container(arr)
+    if container is None:
+        raise MessageError(f"{kind} data is not a JPEG or PNG stream ({arr.size} bytes)")
+    size = probe_size(arr, limit=None)
+    if size is None:
+        where = "frame header (SOF)" if container == "jpeg" else "IHDR chunk"
+        raise MessageError(f"{kind} data has no readable {container} {where} ({arr.size} bytes): truncated or "
+                           "damaged")
+    check_side(*size)
     img = cv2.imdecode(arr, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
-        raise ValueError(f"{kind} data could not be decoded ({arr.size} bytes): truncated or damaged")
+        raise MessageError(f"{kind} data could not be decoded ({arr.size} bytes): truncated or damaged")
     return np.ascontiguousarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if swap else img)
 
 
 def decode_compressed(msg: Any) -> Image:
     kind, data = _compressed_kind(msg)
     # image_transport writes "<enc>; jpeg compressed <target>"; its target is bgr8 unless it says rgb8.
-    fmt = str(getattr(msg, "format", "") or "").lower()
+    fmt = _format(msg)
     swap = re.search(r"compressed\s+rgb", fmt) is None
     return decode_encoded(data, kind, swap=swap)

@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.decode import image, robot
+from tactool.decode.check import INT64_MAX, MessageError, get, integer, show
 from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
 
 LowDim = RobotSample | JointSample | TwistSample | JoySample
@@ -18,15 +19,42 @@ LowDimKind = Literal["robot", "joint", "twist", "joy"]
 # depend on sources.
 FOLDER_IMAGE = "tactool/ImageFile"
 
+
+def _folder_meta(msg: Any) -> ImageMeta:
+    meta = get(msg, "meta", FOLDER_IMAGE)
+    if not isinstance(meta, ImageMeta):
+        raise MessageError(f"{FOLDER_IMAGE}.meta is {show(meta)}, expected ImageMeta")
+    if meta.width is not None and meta.height is not None:  # read from the file's header, as CompressedImage's
+        image.check_side(meta.width, meta.height)
+    return meta
+
+
+def _folder_load(msg: Any) -> npt.NDArray[np.uint8]:
+    load = get(msg, "load", FOLDER_IMAGE)
+    if not callable(load):
+        raise MessageError(f"{FOLDER_IMAGE}.load is {show(load)}, expected a method")
+    out: npt.NDArray[np.uint8] = load()  # the folder source raises SourceError for unreadable files
+    return out
+
+
+def _own(cls: type[LowDim]) -> Callable[[Any], LowDim]:
+    """tactool's own records pass through as they are; anything else under their name is a mix-up."""
+    def check(msg: Any) -> LowDim:
+        if not isinstance(msg, cls):
+            raise MessageError(f"expected a {cls.__name__}, got {show(msg)}")
+        return msg
+    return check
+
+
 _IMAGE_META: dict[str, Callable[[Any], ImageMeta]] = {
     "sensor_msgs/msg/Image": image.raw_meta,
     "sensor_msgs/msg/CompressedImage": image.compressed_meta,
-    FOLDER_IMAGE: lambda m: m.meta,
+    FOLDER_IMAGE: _folder_meta,
 }
 _IMAGE_DECODE: dict[str, Callable[[Any], npt.NDArray[np.uint8]]] = {
     "sensor_msgs/msg/Image": image.decode_raw,
     "sensor_msgs/msg/CompressedImage": image.decode_compressed,
-    FOLDER_IMAGE: lambda m: m.load(),
+    FOLDER_IMAGE: _folder_load,
 }
 _LOWDIM: dict[str, tuple[LowDimKind, Callable[[Any], LowDim]]] = {
     "franka_msgs/msg/FrankaState": ("robot", robot.franka_state),
@@ -35,10 +63,10 @@ _LOWDIM: dict[str, tuple[LowDimKind, Callable[[Any], LowDim]]] = {
     "geometry_msgs/msg/Twist": ("twist", robot.twist),
     "geometry_msgs/msg/TwistStamped": ("twist", robot.twist),
     "sensor_msgs/msg/Joy": ("joy", robot.joy),
-    "tactool/RobotSample": ("robot", lambda m: m),
-    "tactool/JointSample": ("joint", lambda m: m),
-    "tactool/TwistSample": ("twist", lambda m: m),
-    "tactool/JoySample": ("joy", lambda m: m),
+    "tactool/RobotSample": ("robot", _own(RobotSample)),
+    "tactool/JointSample": ("joint", _own(JointSample)),
+    "tactool/TwistSample": ("twist", _own(TwistSample)),
+    "tactool/JoySample": ("joy", _own(JoySample)),
 }
 
 
@@ -63,27 +91,33 @@ def supported_types() -> list[str]:
     return sorted({*_IMAGE_META, *_LOWDIM})
 
 
+def _stamp_part(stamp: Any, *names: str) -> int:
+    """The first of `names` that `stamp` has and that is set (ROS2 sec/nanosec, ROS1 secs/nsecs)."""
+    for name in names:
+        value = getattr(stamp, name, None)
+        if value is not None and (not isinstance(value, int | np.integer) or value):
+            return integer(value, f"header.stamp.{name}")
+    return 0
+
+
 def header_stamp_ns(msg: Any) -> int | None:
     """The message's own stamp in ns, or None when it has none or it is unset (0)."""
     if hasattr(msg, "header_ns"):
         value = msg.header_ns
-        return int(value) if value else None
-    header = getattr(msg, "header", None)
-    stamp = getattr(header, "stamp", None)
-    if stamp is None:
-        return None
-    sec = int(getattr(stamp, "sec", 0) or getattr(stamp, "secs", 0) or 0)
-    nsec = getattr(stamp, "nanosec", None)
-    if nsec is None:
-        nsec = getattr(stamp, "nsec", None)
-    if nsec is None:
-        nsec = getattr(stamp, "nsecs", 0)
-    ns = sec * 1_000_000_000 + int(nsec or 0)
+        ns = 0 if value is None else integer(value, "header_ns")
+    else:
+        header = getattr(msg, "header", None)
+        stamp = getattr(header, "stamp", None)
+        if stamp is None:
+            return None
+        ns = _stamp_part(stamp, "sec", "secs") * 1_000_000_000 + _stamp_part(stamp, "nanosec", "nsec", "nsecs")
+    if ns > INT64_MAX:  # timestamps are int64 nanoseconds from here on
+        raise MessageError(f"header stamp {ns} ns is beyond the int64 range")
     return ns if ns > 0 else None
 
 
-def _unsupported(msgtype: str, what: str) -> ValueError:
-    return ValueError(f"no {what} decoder for message type {msgtype!r}; supported: {', '.join(supported_types())}")
+def _unsupported(msgtype: str, what: str) -> MessageError:
+    return MessageError(f"no {what} decoder for message type {msgtype!r}; supported: {', '.join(supported_types())}")
 
 
 def image_meta(msgtype: str, msg: Any) -> ImageMeta:
@@ -94,13 +128,15 @@ def image_meta(msgtype: str, msg: Any) -> ImageMeta:
 
 
 def decode_image(msgtype: str, msg: Any) -> npt.NDArray[np.uint8]:
-    """(H, W, 3) uint8 RGB, C-contiguous. Raises ValueError naming what is wrong with the message."""
+    """(H, W, 3) uint8 RGB, C-contiguous. Raises MessageError naming what is wrong with the message."""
     fn = _IMAGE_DECODE.get(normalize_msgtype(msgtype))
     if fn is None:
         raise _unsupported(msgtype, "image")
     out = fn(msg)
+    if not isinstance(out, np.ndarray):
+        raise MessageError(f"{msgtype} decoded to {show(out)}, expected an image array")
     if out.dtype != np.uint8 or out.ndim != 3 or out.shape[2] != 3:
-        raise ValueError(f"{msgtype} decoded to {out.dtype} {out.shape}, expected (H, W, 3) uint8")
+        raise MessageError(f"{msgtype} decoded to {out.dtype} {out.shape}, expected (H, W, 3) uint8")
     return out if out.flags.c_contiguous else np.ascontiguousarray(out)
 
 

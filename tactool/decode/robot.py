@@ -11,9 +11,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.decode.check import MessageError, get, number, numeric_array, show
 from tactool.decode.types import JointSample, JoySample, RobotSample, TwistSample
 
 F64 = npt.NDArray[np.float64]
+INT32 = np.iinfo(np.int32)
 
 
 def _field(msg: Any, *names: str) -> Any:
@@ -25,14 +27,22 @@ def _field(msg: Any, *names: str) -> Any:
 
 
 def _vector(value: Any, n: int | None, what: str) -> F64 | None:
+    """A float64 copy of a numeric sequence (NaN/inf kept: ingest rejects non-finite joint positions with the
+    message's place); None when the field is absent or empty."""
     if value is None:
         return None
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    arr = numeric_array(value, what).astype(np.float64)
     if arr.size == 0:
         return None
     if n is not None and arr.size != n:
-        raise ValueError(f"{what} has {arr.size} values, expected {n}")
-    return arr.copy()
+        raise MessageError(f"{what} has {arr.size} values, expected {n}")
+    return arr
+
+
+def _finite(t: F64, what: str) -> F64:
+    if not np.all(np.isfinite(t)):
+        raise MessageError(f"{what} has NaN/inf values")
+    return t
 
 
 def transform_from_column_major(value: Any, what: str = "O_T_EE") -> F64 | None:
@@ -40,16 +50,18 @@ def transform_from_column_major(value: Any, what: str = "O_T_EE") -> F64 | None:
     flat = _vector(value, 16, what)
     if flat is None or not flat.any():
         return None
-    t = flat.reshape(4, 4).T.copy()
+    t = _finite(flat.reshape(4, 4).T.copy(), what)
     if not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
-        raise ValueError(f"{what} is not a homogeneous transform in column-major order (last row {t[3]})")
+        raise MessageError(f"{what} is not a homogeneous transform in column-major order (last row {t[3]})")
     return t
 
 
 def _quat_matrix(x: float, y: float, z: float, w: float) -> F64:
     n = x * x + y * y + z * z + w * w
+    if not np.isfinite(n):
+        raise MessageError(f"pose orientation quaternion ({x}, {y}, {z}, {w}) is not finite")
     if n < 1e-12:
-        raise ValueError("pose orientation quaternion is zero")
+        raise MessageError("pose orientation quaternion is zero")
     s = 2.0 / n
     return np.array([
         [1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w)],
@@ -58,18 +70,22 @@ def _quat_matrix(x: float, y: float, z: float, w: float) -> F64:
     ])
 
 
-def pose_matrix(pose: Any) -> F64:
+def _xyz(vec: Any, names: str, what: str) -> list[float]:
+    return [number(get(vec, k, what), f"{what}.{k}") for k in names]
+
+
+def pose_matrix(pose: Any, what: str = "pose") -> F64:
     """geometry_msgs/Pose -> 4x4."""
-    p, o = pose.position, pose.orientation
+    p, o = get(pose, "position", what), get(pose, "orientation", what)
     t = np.eye(4)
-    t[:3, :3] = _quat_matrix(float(o.x), float(o.y), float(o.z), float(o.w))
-    t[:3, 3] = [float(p.x), float(p.y), float(p.z)]
-    return t
+    t[:3, :3] = _quat_matrix(*_xyz(o, "xyzw", f"{what}.orientation"))
+    t[:3, 3] = _xyz(p, "xyz", f"{what}.position")
+    return _finite(t, what)
 
 
 def franka_state(msg: Any) -> RobotSample:
     return RobotSample(
-        q=_vector(msg.q, 7, "FrankaState.q"),
+        q=_vector(get(msg, "q", "FrankaState"), 7, "FrankaState.q"),
         dq=_vector(_field(msg, "dq"), 7, "FrankaState.dq"),
         ee_pose=transform_from_column_major(_field(msg, "O_T_EE", "o_t_ee")),
     )
@@ -77,32 +93,48 @@ def franka_state(msg: Any) -> RobotSample:
 
 def franka_robot_state(msg: Any) -> RobotSample:
     """franka_ros2's FrankaRobotState: joint state and end-effector pose as nested standard messages."""
-    joints = msg.measured_joint_state
+    joints = get(msg, "measured_joint_state", "FrankaRobotState")
+    what = "FrankaRobotState.measured_joint_state"
     pose = _field(msg, "o_t_ee", "O_T_EE")
     return RobotSample(
-        q=_vector(joints.position, 7, "FrankaRobotState.measured_joint_state.position"),
-        dq=_vector(joints.velocity, 7, "FrankaRobotState.measured_joint_state.velocity"),
-        ee_pose=None if pose is None else pose_matrix(getattr(pose, "pose", pose)),
+        q=_vector(get(joints, "position", what), 7, f"{what}.position"),
+        dq=_vector(getattr(joints, "velocity", None), 7, f"{what}.velocity"),
+        ee_pose=None if pose is None else pose_matrix(getattr(pose, "pose", pose), "FrankaRobotState.o_t_ee"),
     )
 
 
+def _names(value: Any, what: str) -> tuple[str, ...]:
+    if isinstance(value, str | bytes) or not isinstance(value, list | tuple | np.ndarray):
+        raise MessageError(f"{what} is {show(value)}, expected a list of names")
+    if not all(isinstance(n, str) for n in value):  # numpy's str_ is a str
+        raise MessageError(f"{what} holds non-text names")
+    return tuple(str(n) for n in value)
+
+
 def joint_state(msg: Any) -> JointSample:
-    names = tuple(str(n) for n in msg.name)
-    position = _vector(msg.position, None, "JointState.position")
+    names = _names(get(msg, "name", "JointState"), "JointState.name")
+    position = _vector(get(msg, "position", "JointState"), None, "JointState.position")
     if position is None:
         position = np.zeros(0)
     if names and position.size != len(names):
-        raise ValueError(f"JointState has {len(names)} names but {position.size} positions")
-    velocity = _vector(msg.velocity, position.size, "JointState.velocity")
+        raise MessageError(f"JointState has {len(names)} names but {position.size} positions")
+    velocity = _vector(getattr(msg, "velocity", None), position.size, "JointState.velocity")
     return JointSample(names=names, position=position, velocity=velocity)
 
 
 def twist(msg: Any) -> TwistSample:
     t = getattr(msg, "twist", msg)  # TwistStamped wraps a Twist
-    lin, ang = t.linear, t.angular
-    return TwistSample(axes=np.array([lin.x, lin.y, lin.z, ang.x, ang.y, ang.z], dtype=np.float64))
+    lin, ang = get(t, "linear", "Twist"), get(t, "angular", "Twist")
+    axes = np.array([*_xyz(lin, "xyz", "Twist.linear"), *_xyz(ang, "xyz", "Twist.angular")], dtype=np.float64)
+    # Nothing downstream checks these before they become actions, unlike joint positions.
+    return TwistSample(axes=_finite(axes, "Twist"))
 
 
 def joy(msg: Any) -> JoySample:
-    return JoySample(axes=np.asarray(msg.axes, dtype=np.float64).reshape(-1).copy(),
-                     buttons=np.asarray(msg.buttons, dtype=np.int32).reshape(-1).copy())
+    axes = _finite(numeric_array(get(msg, "axes", "Joy"), "Joy.axes").astype(np.float64), "Joy.axes")
+    buttons = numeric_array(get(msg, "buttons", "Joy"), "Joy.buttons")
+    # int32 in the message definition: a fractional or out-of-range value would be silently cast.
+    if buttons.size and (not np.all(np.isfinite(buttons)) or not np.all(buttons == np.round(buttons))
+                         or buttons.min() < INT32.min or buttons.max() > INT32.max):
+        raise MessageError(f"Joy.buttons holds values that are not int32 ({show(buttons.tolist())})")
+    return JoySample(axes=axes, buttons=buttons.astype(np.int32))

@@ -4,7 +4,8 @@ The indexed reader is used when the summary section describes every channel; oth
 indexes, or a summary that lacks schemas/channels, which the indexed reader answers with KeyError) the file is
 read as a stream. Messages are deserialised with rosbags from the schema text (ros2msg, ros2idl, ros1msg),
 which also reads ROS1 field names such as FrankaState's tau_J; mcap_ros2 is the fallback for ros2msg schemas
-rosbags cannot parse.
+rosbags cannot parse. `raw_messages` yields the stored bytes of any encoding by the same reading path, and
+`decode` deserialises one of them as `messages` does.
 """
 
 from __future__ import annotations
@@ -150,6 +151,22 @@ def _by_topic(lay: _Layout) -> dict[str, tuple[int, int | None, int | None]]:
     return {k: (v.count, v.first, v.last) for k, v in out.items()}
 
 
+@dataclass(frozen=True)
+class RawMessage:
+    """One stored message before deserialisation, with what its channel and schema say about it."""
+
+    topic: str
+    channel_id: int
+    message_encoding: str
+    schema_name: str | None  # None on a schemaless channel (schema id 0)
+    schema_encoding: str | None
+    index: int  # within its topic, in reading order (as `Message.index`)
+    sequence: int
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+
 class McapSource:
     format = "mcap"
 
@@ -231,19 +248,31 @@ class McapSource:
                               topic=channel.topic)
         return fn
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Message]:
-        lay = self._read_layout()
-        by_topic = _by_topic(lay)
+    def channels(self) -> dict[int, Channel]:
+        """Every channel the file announces, by id (the summary's when the file is read through its index)."""
+        return dict(self._read_layout().channels)
+
+    def schemas(self) -> dict[int, Schema]:
+        """Every schema the file announces, by id."""
+        return dict(self._read_layout().schemas)
+
+    def _wanted(self, topics: Iterable[str] | None) -> set[str]:
+        by_topic = _by_topic(self._read_layout())
         wanted = set(by_topic) if topics is None else set(topics)
         if unknown := sorted(wanted - set(by_topic)):
             raise SourceError(self.path, f"no such topic(s) {', '.join(unknown)}; the file has "
                               f"{', '.join(sorted(by_topic)) or 'none'}")
-        if not wanted:
-            return
-        # Decoders first, so an unsupported encoding fails before any message is read.
-        for ch in lay.channels.values():
-            if ch.topic in wanted and lay.stats.get(ch.id, _Stats()).count:
-                self._decoder(ch, lay.schemas.get(ch.schema_id))
+        return wanted
+
+    def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
+        """The stored messages of `topics` (all when None), not deserialised, whatever their encoding: the same
+        messages, in the same order and read the same way (index or stream) as `messages` yields them."""
+        wanted = self._wanted(topics)
+        if wanted:
+            yield from self._read(wanted)
+
+    def _read(self, wanted: set[str]) -> Iterator[RawMessage]:
+        lay = self._read_layout()
         counts = dict.fromkeys(wanted, 0)
         last_t: int | None = None
         with self.path.open("rb") as f:
@@ -253,6 +282,8 @@ class McapSource:
                 reader = SeekingReader(f, record_size_limit=limit)
             else:
                 reader = NonSeekingReader(f, record_size_limit=limit)
+            # Log-time order, ties in file order: mcap's indexed reader orders by (log time, chunk, position)
+            # and its stream reader sorts stably; a stream already in order is passed through as it is.
             it = reader.iter_messages(topics=sorted(wanted), log_time_order=lay.indexed or not lay.in_order)
             while True:
                 try:
@@ -264,18 +295,44 @@ class McapSource:
                                       f"{_describe(err)}", time_ns=last_t) from err
                 schema, channel, rec = item
                 topic, idx, last_t = channel.topic, counts[channel.topic], rec.log_time
-                try:
-                    msg = self._decoder(channel, schema)(rec.data)
-                except SourceError:
-                    raise
-                except Exception as err:
-                    raise SourceError(self.path, f"cannot deserialise {schema.name if schema else '?'}: "
-                                      f"{_describe(err)}", topic=topic, index=idx, time_ns=rec.log_time) from err
                 counts[topic] = idx + 1
-                yield Message(topic=topic, msgtype=normalize_msgtype(schema.name) if schema else "", index=idx,
-                              log_time_ns=rec.log_time, msg=msg)
+                yield RawMessage(topic=topic, channel_id=channel.id, message_encoding=channel.message_encoding,
+                                 schema_name=schema.name if schema else None,
+                                 schema_encoding=schema.encoding if schema else None, index=idx,
+                                 sequence=rec.sequence, log_time_ns=rec.log_time, publish_time_ns=rec.publish_time,
+                                 data=rec.data)
         if lay.counts_known:
+            by_topic = _by_topic(lay)
             for topic in sorted(wanted):
                 if counts[topic] != by_topic[topic][0]:
                     raise SourceError(self.path, f"read {counts[topic]} messages but the summary advertises "
                                       f"{by_topic[topic][0]}: the file is damaged", topic=topic)
+
+    def decode(self, raw: RawMessage) -> Message:
+        """One raw message deserialised; SourceError naming topic, index and time when its bytes do not fit
+        its schema."""
+        lay = self._read_layout()
+        channel = lay.channels.get(raw.channel_id)
+        if channel is None:
+            raise SourceError(self.path, f"no channel with id {raw.channel_id}", topic=raw.topic, index=raw.index)
+        schema = lay.schemas.get(channel.schema_id)
+        fn = self._decoder(channel, schema)
+        try:
+            msg = fn(raw.data)
+        except Exception as err:  # deserialisers raise struct.error, IndexError, ValueError, ... on bad bytes
+            raise SourceError(self.path, f"cannot deserialise {raw.schema_name or '?'}: {_describe(err)}",
+                              topic=raw.topic, index=raw.index, time_ns=raw.log_time_ns) from err
+        return Message(topic=raw.topic, msgtype=normalize_msgtype(raw.schema_name or ""), index=raw.index,
+                       log_time_ns=raw.log_time_ns, msg=msg)
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[Message]:
+        wanted = self._wanted(topics)
+        if not wanted:
+            return
+        lay = self._read_layout()
+        # Decoders first, so an unsupported encoding fails before any message is read.
+        for ch in lay.channels.values():
+            if ch.topic in wanted and lay.stats.get(ch.id, _Stats()).count:
+                self._decoder(ch, lay.schemas.get(ch.schema_id))
+        for raw in self._read(wanted):
+            yield self.decode(raw)
