@@ -108,6 +108,9 @@ def _robot_arrays(src_path: Any, streams: dict[str, _Stream], settings: SyncSett
             ee = smp.ee_pose if isinstance(smp, RobotSample) else None
             if ee is None:
                 ee = panda_fk(q)
+            elif not np.all(np.isfinite(ee)):  # the ROS decoders refuse these; the folder format hands them over
+                raise DecodeError(src_path, "robot state has a NaN/inf end-effector pose", topic=s.topic, index=i,
+                                  time_ns=s.log_ns[i])
             qs.append(q)
             ees.append(ee)
         if isinstance(s.samples[0], JointSample) or all(
@@ -159,7 +162,7 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
     """Pass 1 over `src`: every mapped stream's times and low-dim data, synced onto the grid."""
     roles: dict[str, str] = dict(mapping["roles"])
     streams = _read_pass1(src, roles)
-    notes: list[str] = []
+    notes: list[str] = list(getattr(src, "notes", []))  # how the source read the log (QoS, WAL replay, ...)
     for role, s in streams.items():
         if not s.log_ns:
             raise SourceError(src.path, f"topic has no messages (role {role})", topic=s.topic)
@@ -192,6 +195,7 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
             stamp_reason=st.reason,
             quality={"messages": len(s.log_ns), "gaps": res.gaps, "duplicated": res.duplicated,
                      "unused": res.unused, "dropped": res.dropped, "out_of_order": res.out_of_order,
+                     "same_time": res.same_time,
                      "max_abs_skew_ms": float(np.abs(res.skew_ns).max()) / 1e6,
                      "skew_ms_p95": float(np.percentile(np.abs(res.skew_ns), 95)) / 1e6},
         )
@@ -200,7 +204,7 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
     pos_g = interpolate(r_times, ee[:, :3, 3], grid)
     quats = np.stack([quat_from_matrix(t[:3, :3]) for t in ee])
     rot_g = rotvec_from_quat(interpolate_rotations(r_times, quats, grid))
-    width_g = _gripper_width(streams.get("gripper"), settings, grid, notes)
+    width_g = _gripper_width(src.path, streams.get("gripper"), streams[robot_role], settings, grid, notes)
     state = np.concatenate([q_g, width_g[:, None], pos_g, rot_g], axis=1).astype(np.float32)
 
     twist, joy = streams.get("spacemouse_twist"), streams.get("spacemouse_joy")
@@ -233,15 +237,34 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
     )
 
 
-def _gripper_width(s: _Stream | None, settings: SyncSettings, grid: npt.NDArray[np.int64],
-                   notes: list[str]) -> npt.NDArray[np.float64]:
+def _gripper_width(src_path: Any, s: _Stream | None, robot: _Stream, settings: SyncSettings,
+                   grid: npt.NDArray[np.int64], notes: list[str]) -> npt.NDArray[np.float64]:
+    """Finger opening on the grid, from the gripper topic or else the robot state's own gripper_width (the
+    folder format's column); samples without a width are skipped, not taken as closed."""
+    if (s is None or not s.samples) and any(isinstance(x, RobotSample) and x.gripper_width is not None
+                                            for x in robot.samples):
+        s = robot
+        notes.append("gripper_width from the robot state")
     if s is None or not s.samples:
         notes.append("no gripper topic: gripper_width is 0")
         return np.zeros(len(grid))
-    w = np.array([float(np.sum(x.position[:2])) if isinstance(x, JointSample) and len(x.position)
-                  else (x.gripper_width or 0.0) if isinstance(x, RobotSample) else 0.0 for x in s.samples])
+    rows, widths = [], []
+    for i, x in enumerate(s.samples):
+        if isinstance(x, JointSample) and len(x.position):
+            w = float(np.sum(x.position[:2]))
+        elif isinstance(x, RobotSample) and x.gripper_width is not None:
+            w = x.gripper_width
+        else:
+            continue
+        if not np.isfinite(w):
+            raise DecodeError(src_path, "gripper width is NaN/inf", topic=s.topic, index=i, time_ns=s.log_ns[i])
+        rows.append(i)
+        widths.append(w)
+    if not rows:
+        notes.append(f"no gripper width in {s.topic}: gripper_width is 0")
+        return np.zeros(len(grid))
     st = choose_times(*s.times(), settings)
-    return interpolate(st.times_ns, w[:, None], grid)[:, 0]
+    return interpolate(st.times_ns[rows], np.asarray(widths)[:, None], grid)[:, 0]
 
 
 def _action(mode: ActionMode, q: npt.NDArray[np.float64], pos: npt.NDArray[np.float64],

@@ -72,6 +72,7 @@ class NearestResult:
     unused: int = 0  # messages inside the grid span that no grid frame uses
     dropped: int = 0  # frames missing from the stream, estimated from its inter-frame gaps
     out_of_order: int = 0  # messages whose time is earlier than the previous one's
+    same_time: int = 0  # messages stamped with the same time as the one before (a repeated stamp)
 
 
 def nearest(times_ns: npt.NDArray[np.int64], grid_ns: npt.NDArray[np.int64],
@@ -93,7 +94,8 @@ def nearest(times_ns: npt.NDArray[np.int64], grid_ns: npt.NDArray[np.int64],
     d = np.diff(st)
     dropped = int(np.sum(np.maximum(np.rint(d[d > 1.5 * period] / period) - 1, 0))) if len(d) else 0
     out_of_order = int(np.count_nonzero(np.diff(times_ns) < 0))
-    return NearestResult(msg_index, skew, gaps, duplicated, max(unused, 0), dropped, out_of_order)
+    same_time = int(np.count_nonzero(d == 0))
+    return NearestResult(msg_index, skew, gaps, duplicated, max(unused, 0), dropped, out_of_order, same_time)
 
 
 def interpolate(times_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64],

@@ -83,6 +83,10 @@ def convert(
         if not p.exists():
             raise TactoolError(f"{p}: no such file or folder")
     gparams, calibration = load_params_file(gate_params) if gate_params else (GateParams(), None)
+    if mapping is not None:
+        from tactool.mapping import load_mapping_file
+
+        load_mapping_file(mapping)  # a bad mapping file fails now, not after lerobot has loaded
     found = find_logs(logs)
     if not found:
         raise TactoolError(f"no logs found in {', '.join(map(str, logs))}")

@@ -124,8 +124,9 @@ class DatasetWriter:
         self.stage = Staging(out, {**self.settings(), **(job or {}), "append": append,
                                    "overwrite": options.overwrite}, resume=resume, overwrite=options.overwrite)
         self.staged = self.stage.staged()
-        self.features: dict[str, Any] | None = (
-            merge.comparable(merge.read_info(self.base)["features"]) if self.base is not None else None)
+        base_info = merge.read_info(self.base) if self.base is not None else None
+        self.features: dict[str, Any] | None = merge.comparable(base_info["features"]) if base_info else None
+        self.base_episodes = int(base_info["total_episodes"]) if base_info else 0
         self.order: list[Path] = []  # shards in episode order
         self.sources: list[dict[str, Any]] = []
         self.records: list[dict[str, Any]] = []
@@ -142,9 +143,6 @@ class DatasetWriter:
             "phases": self.opts.phases.to_dict(), "sync": self.sync.to_dict(), "action_mode": self.action_mode,
         })
 
-    @property
-    def base_episodes(self) -> int:
-        return len(self.base_manifest.get("sources", [])) if self.base is not None else 0
 
     def in_base(self, sha: str) -> int | None:
         """Episode index of a log with this hash in the dataset appended to, if it is there."""

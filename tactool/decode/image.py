@@ -80,6 +80,11 @@ def raw_meta(msg: Any) -> ImageMeta:
     encoding = get(msg, "encoding", "Image")
     if not isinstance(encoding, str):
         raise MessageError(f"Image.encoding is {show(encoding)}, expected text")
+    # Refused here, not only when decoding: a conversion reads every header first and must stop before it
+    # writes any frame of a log it cannot finish.
+    if encoding.lower() not in _RAW:
+        raise MessageError(f"unsupported image encoding {encoding!r}; supported: {', '.join(RAW_ENCODINGS)} "
+                           f"and CompressedImage {'/'.join(COMPRESSED_FORMATS)}")
     check_side(width, height)
     return ImageMeta(width=width, height=height, encoding=encoding)
 
@@ -87,11 +92,7 @@ def raw_meta(msg: Any) -> ImageMeta:
 def decode_raw(msg: Any) -> Image:
     meta = raw_meta(msg)
     w, h = meta.width or 0, meta.height or 0
-    spec = _RAW.get(meta.encoding.lower())
-    if spec is None:
-        raise MessageError(f"unsupported image encoding {meta.encoding!r}; supported: {', '.join(RAW_ENCODINGS)} "
-                           f"and CompressedImage {'/'.join(COMPRESSED_FORMATS)}")
-    bpp, code = spec
+    bpp, code = _RAW[meta.encoding.lower()]
     step = integer(get(msg, "step", "Image"), "Image.step")
     if step < w * bpp:
         raise MessageError(f"row step {step} is shorter than width {w} x {bpp} bytes ({meta.encoding})")

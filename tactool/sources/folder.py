@@ -21,7 +21,7 @@ import pandas as pd
 
 from tactool.decode.image import decode_encoded, probe_size
 from tactool.decode.types import ImageMeta, JoySample, RobotSample, TwistSample
-from tactool.errors import SourceError
+from tactool.errors import MessageError, SourceError
 from tactool.sources.base import Message, TopicInfo
 from tactool.sources.util import describe
 
@@ -273,6 +273,10 @@ class FolderSource:
         buttons = _floats(df, SPACEMOUSE_BUTTONS, path, "SpaceMouse button")
         if axes is None or buttons is None:
             raise SourceError(path, f"needs columns timestamp_ns, {', '.join(SPACEMOUSE_AXES + SPACEMOUSE_BUTTONS)}")
+        # Checked as the ROS decoders check Twist/Joy: these become actions with nothing checking them after.
+        if (bad := np.flatnonzero(~np.isfinite(np.hstack([axes, buttons])).all(axis=1))).size:
+            row = int(bad[0])
+            raise SourceError(path, f"row {row} has NaN/inf SpaceMouse axes or buttons", time_ns=int(ts[row]))
         return [
             _Stream("spacemouse_twist", "tactool/TwistSample", ts, lambda i: TwistSample(axes=axes[i].copy())),
             _Stream("spacemouse_joy", "tactool/JoySample", ts,
@@ -312,7 +316,11 @@ def _file_meta(path: Path) -> ImageMeta:
             head = f.read(65536)
     except OSError as err:
         raise SourceError(path, f"cannot read image: {err}") from err
-    kind = "png" if head.startswith(b"\x89PNG") else "jpeg" if head.startswith(b"\xff\xd8") else path.suffix[1:]
+    magic = "png" if head.startswith(b"\x89PNG") else "jpeg" if head.startswith(b"\xff\xd8") else None
+    kind = magic or path.suffix[1:]
+    if head and magic is None:  # an empty file is left to the size check ("unreadable")
+        raise MessageError(f"{path.name} is neither PNG nor JPEG data (it starts with {head[:8]!r}); folder "
+                           f"frames must be {', '.join(IMAGE_SUFFIXES)} files")
     size = probe_size(head)
     return ImageMeta(width=size[0] if size else None, height=size[1] if size else None, encoding=kind)
 

@@ -278,10 +278,11 @@ class McapSource:
         with self.path.open("rb") as f:
             limit = min(self.path.stat().st_size, _MAX_RECORD)
             reader: SeekingReader | NonSeekingReader
+            # CRCs checked: a flipped bit inside a chunk must not become a silently wrong pixel or joint angle.
             if lay.indexed:
-                reader = SeekingReader(f, record_size_limit=limit)
+                reader = SeekingReader(f, validate_crcs=True, record_size_limit=limit)
             else:
-                reader = NonSeekingReader(f, record_size_limit=limit)
+                reader = NonSeekingReader(f, validate_crcs=True, record_size_limit=limit)
             # Log-time order, ties in file order: mcap's indexed reader orders by (log time, chunk, position)
             # and its stream reader sorts stably; a stream already in order is passed through as it is.
             it = reader.iter_messages(topics=sorted(wanted), log_time_order=lay.indexed or not lay.in_order)

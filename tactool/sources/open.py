@@ -91,16 +91,20 @@ def _walk(folder: Path, out: list[Path]) -> None:
 
 def find_logs(paths: list[Path]) -> list[Path]:
     """Logs named by `paths`: a path that is a log is one log; other folders are searched recursively.
-    Sorted, without duplicates. A named path that is neither a log nor a folder is an error."""
+    Sorted, without duplicates. A named path that is neither a log nor a folder is an error; one that only
+    looks like a log (an empty .bag, a rosbag2 folder with a broken metadata.yaml) is listed as a folder
+    search would list it, so that converting it rejects that log alone, with the reason."""
     found: list[Path] = []
     for raw in paths:
         path = Path(raw)
         if not path.exists():
             raise SourceError(path, "no such file or folder")
-        if path.is_dir() and not ((path / "metadata.yaml").is_file() or is_folder_log(path)):
+        rosbag2 = path.is_dir() and (path / "metadata.yaml").is_file()
+        if path.is_dir() and not (rosbag2 or is_folder_log(path)):
             _walk(path, found)
         else:
-            detect_format(path)  # raises with the reason when it is not a log
+            if not (rosbag2 or (path.is_file() and path.suffix in LOG_SUFFIXES)):
+                detect_format(path)  # raises with the reason when it is not a log
             found.append(path)
     unique = {p.resolve(): p for p in found}
     return sorted(unique.values(), key=lambda p: str(p.resolve()))

@@ -24,6 +24,8 @@ from typing import Any
 import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
+from rosbags.rosbag1.reader import Header as BagHeader
+from rosbags.rosbag1.reader import ReaderError, RecordType
 from rosbags.typesys import Stores, get_typestore
 
 from tactool.decode.registry import normalize_msgtype
@@ -96,7 +98,8 @@ class RosbagSource:
             raise
         except Exception as err:  # rosbags raises its own errors, OSError, apsw, struct, ...
             self.close()
-            raise SourceError(self.path, f"cannot open {self.format} log: {_explain(err)}") from err
+            cut = _bag_cut(self.path) if self.format == "rosbag1" else None
+            raise SourceError(self.path, f"cannot open {self.format} log: {cut or _explain(err)}") from err
         self._reader = reader
         try:
             ros: Ros = "ros2" if reader.is2 else "ros1"
@@ -252,6 +255,22 @@ class RosbagSource:
                 raise SourceError(self.path, f"read {counts[topic]} messages but the bag advertises "
                                   f"{self._topics[topic].count}: metadata and storage disagree (QoS profile "
                                   "or topic metadata mismatch, or a damaged storage file)", topic=topic)
+
+
+def _bag_cut(bag: Path) -> str | None:
+    """Why a ROS1 bag that rosbags cannot open looks truncated, when its header says so: the index is written
+    last, at the offset the bag header gives (rosbags only says "index looks damaged")."""
+    try:
+        size = bag.stat().st_size
+        with bag.open("rb") as f:
+            f.seek(len(b"#ROSBAG V2.0\n"))
+            index_pos = BagHeader.read(f, RecordType.BAGHEADER).get_uint64("index_pos")
+    except (OSError, ReaderError):
+        return None
+    if index_pos <= size:
+        return None
+    return (f"the bag index is damaged or missing: the bag header puts it at byte {index_pos}, past the end of "
+            f"the file ({size} bytes): the file is truncated, or its header damaged")
 
 
 def _check_sqlite_size(db: Path) -> None:

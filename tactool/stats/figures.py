@@ -81,14 +81,14 @@ def check_formats(formats: Sequence[str]) -> list[str]:
 
 
 @contextmanager
-def _styled() -> Iterator[None]:
+def styled() -> Iterator[None]:
     import matplotlib
 
     with _LOCK, matplotlib.rc_context(_RC):
         yield
 
 
-def _new_figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float) -> Figure:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -97,7 +97,7 @@ def _new_figure(width: float, height: float) -> Figure:
     return fig
 
 
-def _save(fig: Figure, out_stem: Path, formats: list[str]) -> list[Path]:
+def save_figure(fig: Figure, out_stem: Path, formats: list[str]) -> list[Path]:
     out_stem.parent.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     try:
@@ -140,8 +140,8 @@ def rho_histogram(
     """Histogram of rho (pass the t >= 1 values) with its median, p90 and the gate midpoint m marked."""
     fmts = check_formats(formats)
     r = _clean(rho)
-    with _styled():
-        fig = _new_figure(3.6, 2.6)
+    with styled():
+        fig = new_figure(3.6, 2.6)
         ax = fig.add_subplot()
         ax.grid(axis="x", visible=False)
         hi = max(params.m + 2 * params.s, 1e-6)
@@ -169,7 +169,7 @@ def rho_histogram(
         ax.legend(loc="upper right", title=f"n = {r.size:,}  [×10⁻³]", framealpha=0.9, edgecolor="none")
         if title:
             ax.set_title(title)
-        return _save(fig, out_stem, fmts)
+        return save_figure(fig, out_stem, fmts)
 
 
 def _params_label(p: GateParams) -> str:
@@ -194,8 +194,8 @@ def gate_curve(
         top = max(1.5 * p99, top)  # past p99, not so far that the sigmoid is squeezed to the left
         quantiles = [("median", med, MEDIAN_COLOR, "o"), ("p90", p90, P90_COLOR, "s"), ("p99", p99, P99_COLOR, "^")]
     x = np.linspace(0.0, top, 800)
-    with _styled():
-        fig = _new_figure(3.6, 2.6)
+    with styled():
+        fig = new_figure(3.6, 2.6)
         ax = fig.add_subplot()
         for y, ls in ((params.g_min, "--"), (params.g_max, "--"), (0.5, ":")):
             ax.axhline(y, ls=ls, color="#999999", lw=0.6, zorder=1)
@@ -219,7 +219,7 @@ def gate_curve(
         ax.legend(loc="lower right", framealpha=0.9, edgecolor="none", title="[×10⁻³]")
         if title:
             ax.set_title(title)
-        return _save(fig, out_stem, fmts)
+        return save_figure(fig, out_stem, fmts)
 
 
 def episode_panels(
@@ -251,10 +251,10 @@ def episode_panels(
     n = len(series)
     ncols = max(1, min(int(ncols), n))
     nrows = -(-n // ncols)
-    with _styled():
+    with styled():
         from matplotlib.lines import Line2D
 
-        fig = _new_figure(7.0 if ncols == 1 else 3.6 * ncols, 0.45 + 1.5 * nrows)
+        fig = new_figure(7.0 if ncols == 1 else 3.6 * ncols, 0.45 + 1.5 * nrows)
         axes = fig.subplots(nrows, ncols, squeeze=False)
         for i, ax in enumerate(axes.flat):
             if i >= n:
@@ -291,4 +291,4 @@ def episode_panels(
             Line2D([], [], color=RHO_COLOR, ls=":", lw=1.2, label=r"episode p75 of $\rho_t$"),
         ]
         fig.legend(handles=handles, loc="outside upper center", ncols=3, frameon=False)
-        return _save(fig, out_stem, fmts)
+        return save_figure(fig, out_stem, fmts)
