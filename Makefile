@@ -39,6 +39,8 @@ fuzz: venv
 bench: venv
 	$(BIN)/python benchmarks/convert.py
 	$(BIN)/python benchmarks/stats.py
+	$(BIN)/python benchmarks/resume.py
+	$(BIN)/python benchmarks/latent.py
 
 clean:
 	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

@@ -24,6 +24,12 @@ def refdata() -> Path:
 SMALL = {"format": "mcap", "episodes": 4, "seconds": 4.0, "task": "mixed", "scale": 0.25, "seed": 5}
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _latent_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Latent caches of the tests (and of the tactool commands they start) stay out of the home folder."""
+    os.environ["TACTOOL_CACHE"] = str(tmp_path_factory.mktemp("tactool-cache"))
+
+
 @pytest.fixture(scope="session")
 def small_logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     """4 synthetic mcap logs of 4 s at scale 0.25: peel-cucumber, cut-banana, insert-usb, play-mahjong."""

@@ -96,6 +96,8 @@ def test_demo(tmp_path: Path) -> None:
     assert rep["episodes"] == 2 and Path(rep["dataset"]).is_dir()
     assert Path(rep["report"]).is_file() and (Path(rep["stats"]) / "gate_stats.json").is_file()
     assert Path(rep["recording"]).stat().st_size > 10_000
+    assert Path(rep["tsne"]).is_file() and (Path(rep["tsne"]).parent / "separability.json").is_file()
+    assert 0 <= rep["separability"]["latent"]["knn_accuracy"] <= 1
     p = _run("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
     assert p.returncode == 0, p.stderr
     other = tmp_path / "mine"

@@ -15,6 +15,7 @@ from tactool.cli import convert as convert_cmd
 from tactool.cli import demo as demo_cmd
 from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
+from tactool.cli import latent as latent_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
 from tactool.cli import view as view_cmd
@@ -34,6 +35,8 @@ app.command("inspect")(inspect_cmd.inspect)
 app.add_typer(gate_cmd.app, name="gate")
 app.command("stats")(stats_cmd.stats)
 app.command("view")(view_cmd.view)
+app.add_typer(latent_cmd.app, name="latent")
+app.command("tsne")(latent_cmd.tsne)
 app.command("demo")(demo_cmd.demo)
 
 

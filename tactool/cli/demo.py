@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import shutil
 from pathlib import Path
+from typing import Any
 
 import typer
 
 from tactool.cli.common import ConvertProgress, console, err_console, preload_lerobot, print_json, progress_bar
 
 MARKER = ".tactool-demo"
+DEMO_VAE_EPOCHS = 10  # enough for the demo's clusters, and about a minute on two cores
 
 
 def demo(
@@ -21,8 +23,8 @@ def demo(
     as_json: bool = typer.Option(False, "--json", help="Print the outputs as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Synthesise a few short teleop episodes, convert them, inspect the dataset and write its statistics
-    and report.
+    """Synthesise a few short teleop episodes, convert them, inspect the dataset, write its statistics
+    and report, a t-SNE of tactile latents (a tactool VAE trained on the demo data) and a Rerun recording.
 
     Re-running replaces an earlier demo in the same folder; any other existing folder is left alone.
 
@@ -62,10 +64,22 @@ def demo(
     from tactool.viz.session import save as save_rrd
 
     rrd = save_rrd([from_dataset(ds_dir, 0)], [out / "episode_0.rrd"])[0]
+    from tactool.latent.run import TsneRun, run_tsne
+
+    tsne_dir = out / "tsne"
+    with progress_bar(quiet or as_json) as bar:
+        tasks: dict[str, Any] = {}
+
+        def step(stage: str, done: int, total: int) -> None:
+            tasks.setdefault(stage, bar.add_task(stage, total=total))
+            bar.update(tasks[stage], completed=done, total=total)
+
+        ts = run_tsne(ds_dir, tsne_dir, TsneRun(vae_epochs=DEMO_VAE_EPOCHS), step)
     outputs = {"logs": str(logs_dir), "dataset": str(ds_dir), "episodes": summary["episodes"],
                "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2),
                "stats": str(stats_dir), "report": st["files"].get("report.html"),
-               "stats_seconds": st["seconds"], "recording": str(rrd)}
+               "stats_seconds": st["seconds"], "recording": str(rrd), "tsne": ts["files"]["figure"],
+               "separability": {"latent": ts["latent"], "pixels": ts["pixels"]}, "tsne_seconds": ts["seconds"]}
     if as_json:
         print_json(outputs)
         return
@@ -74,4 +88,11 @@ def demo(
     _show_dataset(summary)
     console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})"
                   f"\nstats:   {stats_dir}\nreport:  {outputs['report']}  (open it in a browser)"
-                  f"\nrerun:   {rrd}  (open it with `rerun {rrd}`, or `tactool view {ds_dir} --episode 1`)")
+                  f"\nrerun:   {rrd}  (open it with `rerun {rrd}`, or `tactool view {ds_dir} --episode 1`)"
+                  f"\nt-SNE:   {ts['files']['figure']}  (phase k-NN accuracy: tactool VAE "
+                  f"{_f(ts['latent']['knn_accuracy'])}, pixels {_f(ts['pixels']['knn_accuracy'])}, chance "
+                  f"{_f(ts['latent']['chance'])})")
+
+
+def _f(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f}"
