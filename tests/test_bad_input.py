@@ -168,10 +168,11 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Pa
     return root, bad, [logs[0], logs[1], odd, escape]
 
 
-def test_each_bad_log_is_rejected_in_one_line(corpus: tuple[Path, dict[str, Path], list[Path]]) -> None:
-    root, bad, good = corpus
-    out = root / "ds"
-    p = subprocess.run([sys.executable, "-m", "tactool", "convert", str(root / "logs"), "--out", str(out),
+def _convert_rejecting(root: Path, bad: dict[str, Path], parts: dict[str, list[str]]
+                       ) -> tuple[dict[str, Any], dict[Path, str]]:
+    """One `tactool convert` over root/logs into root/ds: exit 1, no traceback, each bad log rejected in one
+    line that names it and holds its parts."""
+    p = subprocess.run([sys.executable, "-m", "tactool", "convert", str(root / "logs"), "--out", str(root / "ds"),
                         "--json", "--quiet"], capture_output=True, text=True, check=False)
     assert p.returncode == 1, p.stderr
     assert "Traceback" not in p.stderr
@@ -181,8 +182,15 @@ def test_each_bad_log_is_rejected_in_one_line(corpus: tuple[Path, dict[str, Path
     for name, log in bad.items():
         msg = rejected[log]
         assert "\n" not in msg and str(log) in msg, (name, msg)
-        for part in BAD[name][1]:
+        for part in parts[name]:
             assert part in msg, (name, part, msg)
+    return res, rejected
+
+
+def test_each_bad_log_is_rejected_in_one_line(corpus: tuple[Path, dict[str, Path], list[Path]]) -> None:
+    root, bad, good = corpus
+    out = root / "ds"
+    res, _ = _convert_rejecting(root, bad, {k: v[1] for k, v in BAD.items()})
     # the good logs (and the recoverable ones) are all there, whole, loadable by lerobot
     assert res["episodes"] == len(good)
     ds = open_dataset(out)
@@ -380,18 +388,9 @@ def test_each_broken_container_is_rejected_in_one_line(
         containers: tuple[Path, dict[str, Path], list[Path]]) -> None:
     root, bad, good = containers
     out = root / "ds"
-    p = subprocess.run([sys.executable, "-m", "tactool", "convert", str(root / "logs"), "--out", str(out),
-                        "--json", "--quiet"], capture_output=True, text=True, check=False)
-    assert p.returncode == 1, p.stderr
-    assert "Traceback" not in p.stderr
-    res = json.loads(p.stdout)
-    rejected = {Path(r["path"]): r["error"] for r in res["rejected"]}
-    assert set(rejected) == set(bad.values())
+    res, rejected = _convert_rejecting(root, bad, {k: v[1] for k, v in CONTAINERS.items()})
     for name, log in bad.items():
         msg = rejected[log]
-        assert "\n" not in msg and str(log) in msg, (name, msg)
-        for part in CONTAINERS[name][1]:
-            assert part in msg, (name, part, msg)
         if SALVAGE not in CONTAINERS[name][1]:
             assert "--salvage" not in msg, (name, msg)  # only where salvage can help
     assert res["episodes"] == len(good)
