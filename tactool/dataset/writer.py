@@ -111,6 +111,7 @@ class DatasetWriter:
         self.action_mode = action_mode
         self.base: Path | None = None
         self.base_manifest: dict[str, Any] = {}
+        self._rgb = self._encoder_config()  # a bad codec fails before anything is written
         finished_earlier = cleanup_published(out)
         if append and out.exists() and not (staging_dir(out) / "READY").exists():
             self.base = out
@@ -130,7 +131,6 @@ class DatasetWriter:
         self.order: list[Path] = []  # shards in episode order
         self.sources: list[dict[str, Any]] = []
         self.records: list[dict[str, Any]] = []
-        self._rgb = self._encoder_config()
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
         self.gate_seconds = 0.0
         self.merge_seconds = 0.0
