@@ -38,6 +38,25 @@ PCA_DIMS = 50
 MAX_POINTS = 5000
 
 
+ITERATED_POWER = 2  # sklearn's default of 7 power iterations costs 3x for no visible change in the metrics
+
+
+def pca(dims: int, seed: int) -> Any:
+    """Randomized PCA with few power iterations: the inputs are a few thousand frames of a few thousand
+    values, where sklearn's defaults spend most of the time of a t-SNE or a separability run."""
+    from sklearn.decomposition import PCA
+
+    return PCA(dims, random_state=seed, svd_solver="randomized", iterated_power=ITERATED_POWER)
+
+
+def one_blas_thread() -> Any:
+    """BLAS on one thread: on a loaded machine OpenBLAS's spinning worker threads slowed these small PCAs
+    down by orders of magnitude (minutes instead of seconds), and one thread is fast enough for them."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def as_classes(labels: npt.ArrayLike, bins: int = 4) -> npt.NDArray[np.str_]:
     lab = np.asarray(labels)
     if lab.dtype.kind == "f" and len(np.unique(lab[np.isfinite(lab)])) > bins:
@@ -55,13 +74,6 @@ def separability(latents: npt.ArrayLike, labels: npt.ArrayLike, groups: npt.Arra
     """Silhouette and held-out k-NN accuracy of `labels` in the space of `latents` (N, D); `groups`
     (e.g. episode_index) are held out together. Rows with an empty label are left out. Metrics that
     cannot be computed (one class, one group) are None with a `notes` entry saying why."""
-    from sklearn.decomposition import PCA
-    from sklearn.metrics import balanced_accuracy_score, silhouette_score
-    from sklearn.model_selection import GroupKFold
-    from sklearn.neighbors import KNeighborsClassifier
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
     x = np.asarray(latents, np.float64)
     x = x.reshape(len(x), -1)
     y = as_classes(labels, bins)
@@ -82,12 +94,25 @@ def separability(latents: npt.ArrayLike, labels: npt.ArrayLike, groups: npt.Arra
     if len(classes) < 2:
         out["notes"].append(f"one class only ({', '.join(classes.tolist()) or 'none'}): nothing to separate")
         return out
+    with one_blas_thread():
+        return _metrics(out, x, y, g, classes, seed=seed, k=k, folds=folds, pca_dims=pca_dims,
+                        max_points=max_points, standardize=standardize)
+
+
+def _metrics(out: dict[str, Any], x: Any, y: Any, g: Any, classes: Any, *, seed: int, k: int, folds: int,
+             pca_dims: int, max_points: int, standardize: bool) -> dict[str, Any]:
+    from sklearn.metrics import balanced_accuracy_score, silhouette_score
+    from sklearn.model_selection import GroupKFold
+    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(len(x), max_points, replace=False)) if len(x) > max_points else np.arange(len(x))
     xs, ys = x[pick], y[pick]
     if len(np.unique(ys)) >= 2 and len(ys) > len(np.unique(ys)):
         dims = _pca_dims(len(xs), xs.shape[1], pca_dims)
-        z = PCA(dims, random_state=seed).fit_transform(StandardScaler().fit_transform(xs) if standardize else xs)
+        z = pca(dims, seed).fit_transform(StandardScaler().fit_transform(xs) if standardize else xs)
         out["silhouette"] = float(silhouette_score(z, ys, metric="euclidean"))
     n_groups = len(np.unique(g))
     if n_groups < 2:
@@ -98,7 +123,7 @@ def separability(latents: npt.ArrayLike, labels: npt.ArrayLike, groups: npt.Arra
     for train, test in GroupKFold(n_splits=n_folds).split(x, y, g):
         dims = _pca_dims(len(train), x.shape[1], pca_dims)
         steps = [StandardScaler()] if standardize else []
-        clf = make_pipeline(*steps, PCA(dims, random_state=seed), KNeighborsClassifier(n_neighbors=min(k, len(train))))
+        clf = make_pipeline(*steps, pca(dims, seed), KNeighborsClassifier(n_neighbors=min(k, len(train))))
         clf.fit(x[train], y[train])
         pred[test] = clf.predict(x[test])
     unseen = [c for c in classes.tolist() if len(np.unique(g[y == c])) < 2]

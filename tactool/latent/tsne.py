@@ -52,7 +52,7 @@ def subsample(n: int, max_points: int, seed: int) -> npt.NDArray[np.int64]:
 
 def reduce(x: npt.NDArray[Any], dims: int, seed: int) -> F64:
     """Standardised PCA to at most `dims` dimensions (no-op when there are fewer)."""
-    from sklearn.decomposition import PCA
+    from tactool.latent.separability import one_blas_thread, pca
 
     x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
     x = x - x.mean(axis=0)
@@ -61,7 +61,8 @@ def reduce(x: npt.NDArray[Any], dims: int, seed: int) -> F64:
     k = min(dims, x.shape[1], max(1, len(x) - 1))
     if k >= x.shape[1]:
         return x
-    return np.asarray(PCA(n_components=k, random_state=seed, svd_solver="randomized").fit_transform(x))
+    with one_blas_thread():
+        return np.asarray(pca(k, seed).fit_transform(x))
 
 
 def embed(x: npt.NDArray[Any], opts: TsneOptions = TsneOptions()) -> tuple[F64, str]:
