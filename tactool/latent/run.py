@@ -33,12 +33,6 @@ class TsneRun:
     vae_epochs: int = 30
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
-
-
 def _stride(root: Path, sides: int, max_points: int) -> int:
     from tactool.dataset.reader import episodes_table
 
@@ -128,7 +122,10 @@ def run_tsne(source: Path, out: Path, opts: TsneRun | None = None,
         "tsne": {"backend": backend, "perplexity": opts.tsne.perplexity, "seed": opts.tsne.seed,
                  "pca_dims": opts.tsne.pca_dims, "seconds": round(tsne_seconds, 2)},
     }
-    _write_json(out / "separability.json", _finite(report))
+    from tactool.dataset.writer import write_json
+    from tactool.stats.run import finite
+
+    write_json(out / "separability.json", finite(report))
     if progress is not None:
         progress("separability", 1, 1)
     return {"out": str(out), "frames": len(table), "points": len(idx), "encoder": table.encoder_key,
@@ -151,17 +148,6 @@ def encoder_name(key: str) -> str:
 
 def _headline(sep: dict[str, Any]) -> dict[str, Any]:
     return {k: sep.get(k) for k in ("silhouette", "knn_accuracy", "knn_balanced_accuracy", "chance")}
-
-
-def _finite(x: Any) -> Any:
-    """NaN/inf -> None, so the JSON is strict."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
 
 
 def _write_embedding(path: Path, xy: npt.NDArray[np.float64], lab: npt.NDArray[Any], table: Any,
