@@ -11,7 +11,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,text]"
 	touch $(STAMP)
 
 demo: venv
@@ -41,6 +41,9 @@ bench: venv
 	$(BIN)/python benchmarks/stats.py
 	$(BIN)/python benchmarks/resume.py
 	$(BIN)/python benchmarks/latent.py
+	$(BIN)/python benchmarks/attention.py
+	$(BIN)/python benchmarks/attention.py --backward
+	$(BIN)/python benchmarks/dataloader.py
 
 clean:
 	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

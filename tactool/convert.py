@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from tactool.dataset.writer import DatasetWriter, WriterOptions
-from tactool.errors import TactoolError
+from tactool.errors import Interrupted, TactoolError
 from tactool.ingest import ActionMode, build_episode, iter_frames
 from tactool.sources.base import LogSource
 from tactool.sync import SyncSettings
@@ -44,12 +44,6 @@ class ConvertResult:
     skipped: list[dict[str, Any]] = field(default_factory=list)  # already in the dataset appended to
     resumed: int = 0  # episodes taken from an interrupted run
     merge_seconds: float = 0.0  # joining the finished episodes into the dataset
-
-
-class Interrupted(TactoolError):
-    """The run was stopped (Ctrl-C); finished episodes are kept for --resume."""
-
-    exit_code = 130  # what a shell reports for SIGINT
 
 
 class Progress(Protocol):

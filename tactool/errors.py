@@ -62,3 +62,9 @@ class SyncError(TactoolError):
 
 class DatasetError(TactoolError):
     """A dataset cannot be written, read or is not what it claims to be."""
+
+
+class Interrupted(TactoolError):
+    """The run was stopped (Ctrl-C); what was finished is kept for --resume."""
+
+    exit_code = 130  # what a shell reports for SIGINT

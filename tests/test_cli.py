@@ -23,7 +23,7 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
 def test_help_lists_commands() -> None:
     res = runner.invoke(app, ["--help"])
     assert res.exit_code == 0
-    for cmd in ("synth", "convert", "inspect", "gate", "stats", "view", "demo"):
+    for cmd in ("synth", "convert", "inspect", "gate", "stats", "view", "latent", "tsne", "train", "demo"):
         assert cmd in res.output
 
 

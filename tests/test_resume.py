@@ -15,10 +15,10 @@ from typing import Any
 
 import pytest
 
-from tactool.convert import ConvertOptions, Interrupted, convert
+from tactool.convert import ConvertOptions, convert
 from tactool.dataset.staging import SHARD_META, staging_dir
 from tactool.dataset.writer import WriterOptions
-from tactool.errors import DatasetError
+from tactool.errors import DatasetError, Interrupted
 
 VOLATILE = {"manifest.json": ("created_utc", "history"), "episode": ("seconds",)}
 

@@ -18,6 +18,7 @@ from tactool.cli import inspect as inspect_cmd
 from tactool.cli import latent as latent_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
+from tactool.cli import train as train_cmd
 from tactool.cli import view as view_cmd
 
 app = typer.Typer(
@@ -37,6 +38,7 @@ app.command("stats")(stats_cmd.stats)
 app.command("view")(view_cmd.view)
 app.add_typer(latent_cmd.app, name="latent")
 app.command("tsne")(latent_cmd.tsne)
+app.command("train")(train_cmd.train)
 app.command("demo")(demo_cmd.demo)
 
 

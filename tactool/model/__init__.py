@@ -1,0 +1,1 @@
+"""The tactile world action model: attention (CASA), DiT, diffusion, data, training."""

@@ -1,0 +1,56 @@
+"""`tactool train` as a user runs it: a few steps on a synthetic dataset, --resume, refusals, and two
+processes under torchrun (DDP over gloo on CPU)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from tactool.model.checkpoint import open_run
+
+
+def _run(*args: str, module: tuple[str, ...] = ("-m", "tactool")) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    return subprocess.run([sys.executable, *module, *args], capture_output=True, text=True, check=False, env=env)
+
+
+def test_train_resume_and_refusals(small_dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    base = ("train", str(small_dataset), "--out", str(run), "--batch", "4", "--log-every", "2", "--side", "16")
+    p = _run(*base, "--steps", "4", "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert p.stderr == ""
+    rep = json.loads(p.stdout)
+    assert rep["config"] == "vt-wam-bias-tiny" and rep["steps"] == 4 and rep["episodes"] == 4
+    assert set(rep["final_losses"]) == {"total", "action", "image", "tactile", "state"}
+    assert all(v > 0 for v in rep["final_losses"].values())
+    rows = (run / "losses.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["2", "4"]
+    assert open_run(run).step == 4
+
+    p = _run(*base, "--steps", "6", "--resume", "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout)["resumed_from"] == 4 and open_run(run).step == 6
+
+    p = _run(*base, "--steps", "6")
+    assert p.returncode == 1 and p.stderr.count("\n") == 1 and "--resume" in p.stderr and "Traceback" not in p.stderr
+    p = _run(*base, "--steps", "8", "--resume", "--config", "visual-wam")
+    assert p.returncode == 1 and "was trained with another model config" in p.stderr
+    p = _run("train", str(small_dataset), "--out", str(tmp_path / "x"), "--config", "wam")
+    assert p.returncode == 2 and "unknown config 'wam'" in p.stderr
+    p = _run("train", str(tmp_path / "nothing"), "--out", str(tmp_path / "y"))
+    assert p.returncode == 1 and "nothing" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_torchrun_two_processes(small_dataset: Path, tmp_path: Path) -> None:
+    run = tmp_path / "ddp"
+    p = _run("--nproc_per_node", "2", "-m", "tactool", "train", str(small_dataset), "--out", str(run), "--steps", "3",
+             "--batch", "2", "--text", "learned", "--log-every", "1", "--json", "--quiet",
+             module=("-m", "torch.distributed.run", "--standalone"))
+    assert p.returncode == 0, p.stderr[-3000:]
+    rep = json.loads(p.stdout)  # one report: only rank 0 prints
+    assert rep["steps"] == 3 and open_run(run).step == 3
+    assert len((run / "losses.csv").read_text().splitlines()) == 4
