@@ -44,6 +44,7 @@ bench: venv
 	$(BIN)/python benchmarks/attention.py
 	$(BIN)/python benchmarks/attention.py --backward
 	$(BIN)/python benchmarks/dataloader.py
+	$(BIN)/python benchmarks/cache.py
 
 clean:
 	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

@@ -98,6 +98,10 @@ def test_demo(tmp_path: Path) -> None:
     assert Path(rep["recording"]).stat().st_size > 10_000
     assert Path(rep["tsne"]).is_file() and (Path(rep["tsne"]).parent / "separability.json").is_file()
     assert 0 <= rep["separability"]["latent"]["knn_accuracy"] <= 1
+    wam = rep["world_model"]
+    assert wam["steps"] == 60 and (Path(wam["run"]) / "model.safetensors").is_file()
+    assert wam["eval"]["paper"]["block_runs_per_chunk"] == 2 and wam["eval"]["none"]["block_runs_per_chunk"] == 10
+    assert wam["policy"]["chunk"] == "20x7" and wam["policy"]["decoded_future_tactile"]
     p = _run("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
     assert p.returncode == 0, p.stderr
     other = tmp_path / "mine"

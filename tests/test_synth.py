@@ -319,3 +319,35 @@ def test_calibration_peel_cucumber(tmp_path: Path) -> None:
     med, p90 = np.median(pooled), np.percentile(pooled, 90)
     assert 1.3e-3 <= med <= 2.2e-3, med
     assert 4e-3 <= p90 <= 8.5e-3, p90
+
+
+def test_tactile_cue_decides_the_motion_and_shows_only_in_touch() -> None:
+    from tactool.synth.scene import SceneRenderer
+    from tactool.synth.tactile import TactileRenderer, frame_size, noise_bank
+    from tactool.synth.trajectory import build_script
+
+    plain = SynthConfig(task="play-mahjong", seconds=6.0, scale=0.25, seed=4)
+    cued = SynthConfig(task="play-mahjong", seconds=6.0, scale=0.25, seed=4, cue=True)
+    assert build_script(plain, 0).cue == 0
+    sides = [build_script(cued, ep).cue for ep in range(12)]
+    assert set(sides) == {-1, 1} and sides == [build_script(cued, ep).cue for ep in range(12)]
+    w, h = frame_size(0.25)
+    for ep in range(4):
+        s = build_script(cued, ep)
+        t0, t1 = s.phases[2].start_s, s.phases[3].start_s  # sustained contact
+        dy = panda_fk(s.sample(s.q, t1))[1, 3] - panda_fk(s.sample(s.q, t0))[1, 3]
+        assert np.sign(dy) == s.cue and abs(dy) > 0.05  # the tile goes to the cue's side
+        rng = np.random.default_rng(0)
+        tac = TactileRenderer(s, "left", 0.25, rng, noise_bank(h, w, rng))
+        for t in np.arange(0.0, t0 + 0.2, 1 / 30):
+            frame = tac.frame(float(t))
+        rest = TactileRenderer(s, "left", 0.25, np.random.default_rng(0), noise_bank(h, w, np.random.default_rng(0)))
+        diff = np.abs(frame.astype(np.int16) - rest.frame(0.0).astype(np.int16)).sum(axis=(1, 2))
+        centre = float((diff * np.arange(h)).sum() / diff.sum())
+        assert (centre > h / 2) == (s.cue > 0)  # the ridge presses the lower half for +1, the upper for -1
+    # up to sustained contact the cameras see exactly what they see without the cue: only touch tells
+    for ep in range(3):
+        c, p = build_script(cued, ep), build_script(plain, ep)
+        t = c.phases[2].start_s
+        rc, rp = SceneRenderer(c, 0.25, np.random.default_rng(1)), SceneRenderer(p, 0.25, np.random.default_rng(1))
+        assert np.array_equal(rc.third_person(t), rp.third_person(t)) and np.array_equal(rc.wrist(t), rp.wrist(t))

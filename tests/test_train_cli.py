@@ -4,10 +4,13 @@ processes under torchrun (DDP over gloo on CPU)."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from tactool.model.checkpoint import open_run
 
@@ -54,3 +57,34 @@ def test_torchrun_two_processes(small_dataset: Path, tmp_path: Path) -> None:
     rep = json.loads(p.stdout)  # one report: only rank 0 prints
     assert rep["steps"] == 3 and open_run(run).step == 3
     assert len((run / "losses.csv").read_text().splitlines()) == 4
+
+
+def test_ablation_experiment_end_to_end(tmp_path: Path) -> None:
+    """The command at a miniature size: it is the numbers of docs/EXPERIMENTS.md at full size."""
+    out = tmp_path / "abl"
+    p = _run("experiment", "ablation", "--out", str(out), "--steps", "3", "--train-episodes", "2",
+             "--val-episodes", "1", "--seconds", "2", "--batch", "4", "--seeds", "0", "--json")
+    assert p.returncode == 0, p.stderr[-3000:]
+    res = json.loads(p.stdout)
+    assert [r["variant"] for r in res["rows"]] == ["visual-wam", "vt-wam", "vt-wam-bias"]
+    assert [r["variant"] for r in res["per_seed"]] == ["visual-wam", "vt-wam", "vt-wam-bias"]
+    assert all(r["val_episodes"] == [2] and r["action_mse"] > 0 for r in res["per_seed"])
+    # NaN when no held-out chunk moves far enough in so short an episode
+    assert all(math.isnan(r["direction_accuracy"]) or 0 <= r["direction_accuracy"] <= 1 for r in res["per_seed"])
+    assert [(r["tactile"], r["bias"]) for r in res["rows"]] == [(False, False), (True, False), (True, True)]
+    table = (out / "table.md").read_text()
+    assert "Visuo-tactile WAM + Bias" in table and json.loads((out / "results.json").read_text()) == res
+
+
+def test_ablation_summary_over_seeds() -> None:
+    from tactool.model.experiment import summarise, table
+
+    runs = [{"variant": "vt-wam", "seed": s, "tactile": True, "bias": False, "parameters": 10,
+             "direction_accuracy": acc, "action_mse": mse, "position_mse": 1.0, "ee_y_mse": 1.0, "gripper_mse": 1.0,
+             "contact_mse": None, "future_tactile_mse": 1.0, "final_loss": 1.0, "train_seconds": 5.0}
+            for s, acc, mse in ((0, 0.6, 2.0), (1, 0.8, 4.0))]
+    row = summarise(runs, ("vt-wam",))[0]
+    assert row["seeds"] == [0, 1] and row["direction_accuracy"] == pytest.approx(0.7)
+    assert row["direction_accuracy_std"] == pytest.approx(0.1) and row["action_mse"] == pytest.approx(3.0)
+    assert row["contact_mse"] is None
+    assert "| Visuo-tactile WAM | yes | no | 70.0 ± 10.0 |" in table([row])

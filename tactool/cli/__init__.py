@@ -13,6 +13,8 @@ import typer
 
 from tactool.cli import convert as convert_cmd
 from tactool.cli import demo as demo_cmd
+from tactool.cli import evaluate as eval_cmd
+from tactool.cli import experiment as experiment_cmd
 from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
 from tactool.cli import latent as latent_cmd
@@ -39,6 +41,9 @@ app.command("view")(view_cmd.view)
 app.add_typer(latent_cmd.app, name="latent")
 app.command("tsne")(latent_cmd.tsne)
 app.command("train")(train_cmd.train)
+app.command("infer")(eval_cmd.infer)
+app.command("eval")(eval_cmd.evaluate)
+app.add_typer(experiment_cmd.app, name="experiment")
 app.command("demo")(demo_cmd.demo)
 
 

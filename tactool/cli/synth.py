@@ -22,6 +22,8 @@ def synth(
     scale: float = typer.Option(1.0, "--scale", min=0.05, max=1.0,
                                 help="Resolution factor (1.0 = 640x480 cameras, 400x700 tactile)."),
     compressed: bool = typer.Option(False, "--compressed", help="Cameras as CompressedImage (JPEG)."),
+    cue: bool = typer.Option(False, "--cue", help="A hidden side, felt in the tactile imprint and never seen, "
+                             "decides where the object goes (the world model's ablation task)."),
     as_json: bool = typer.Option(False, "--json", help="Print the written paths as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
@@ -32,12 +34,14 @@ def synth(
       tactool synth logs/ --format rosbag1 --episodes 5 --seconds 20
 
       tactool synth logs/ --format folder --task mixed --scale 0.5
+
+      tactool synth logs/ --task play-mahjong --cue --episodes 40 --seconds 6 --scale 0.25
     """
     from tactool.errors import TactoolError
     from tactool.synth import SynthConfig, write_logs
 
     cfg = SynthConfig(format=fmt, episodes=episodes, seconds=seconds, task=task, seed=seed, scale=scale,
-                      compressed=compressed)
+                      compressed=compressed, cue=cue)
     with progress_bar(quiet or as_json) as bar:
         t = bar.add_task(f"synth {fmt}", total=episodes)
         try:

@@ -23,6 +23,8 @@ def view(
     port: int = typer.Option(9876, "--port", help="gRPC port (--serve, --spawn)."),
     web_port: int = typer.Option(9090, "--web-port", help="Web viewer port (--serve)."),
     mapping: Path | None = typer.Option(None, "--mapping", "-m", help="Topic -> role mapping file (logs)."),
+    predictions: Path | None = typer.Option(None, "--predictions", help="predictions.parquet of `tactool infer` "
+                                            "(or its folder) to show over the episode (dataset only)."),
     no_diff: bool = typer.Option(False, "--no-diff", help="Skip the tactile difference images (no decoding)."),
     as_json: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
@@ -42,6 +44,8 @@ def view(
       tactool view logs/run.bag --save run.rrd
 
       tactool view datasets/peel --serve --host 0.0.0.0
+
+      tactool view datasets/peel -e 3 --predictions infer/predictions.parquet
     """
     from tactool.dataset.reader import is_dataset
     from tactool.errors import TactoolError
@@ -58,6 +62,8 @@ def view(
     if not dataset and episode:
         raise TactoolError(f"{path}: --episode applies to datasets; a log is one episode")
     episodes = episode or [0]
+    if predictions is not None and (not dataset or len(episodes) != 1):
+        raise TactoolError("--predictions applies to one episode of a dataset")
     started = time.perf_counter()
     views = []
     with err_console.status("reading") as status:
@@ -66,6 +72,10 @@ def view(
                 status.update(f"reading episode {i}" if dataset else f"reading {path.name}")
             views.append(from_dataset(path, i, diffs=not no_diff) if dataset
                          else from_log(path, mapping, diffs=not no_diff))
+            if predictions is not None:
+                from tactool.viz.predictions import add_predictions
+
+                add_predictions(views[-1], predictions, i)
     out: dict[str, object] = {"source": str(path), "episodes": episodes if dataset else None, "sink": sink}
     if sink == "save":
         target = save or Path(f"{path.stem if not dataset else path.name}-episode_{episodes[0]}.rrd")

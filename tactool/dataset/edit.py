@@ -518,3 +518,19 @@ def _publish(staging: Path, target: Path, in_place: bool) -> Path | None:
         else:
             old.unlink()
     return None
+
+
+def set_splits(root: Path, splits: dict[str, str]) -> None:
+    """Replace info.json's splits ({"train": "0:24", "val": "24:32"}, lerobot's "start:stop" form) in place;
+    written to a temporary file and renamed."""
+    info = _read_json(root / INFO)
+    _check_info(root, info)
+    n = int(info.get("total_episodes", 0))
+    for name, span in splits.items():
+        a, _, b = span.partition(":")
+        if not (a.isdigit() and b.isdigit() and 0 <= int(a) <= int(b) <= n):
+            raise DatasetError(f"{root / INFO}: split {name!r} = {span!r} is not start:stop within 0..{n}")
+    info["splits"] = dict(splits)
+    tmp = root / (INFO + ".tmp")
+    _write_json(tmp, info)
+    tmp.replace(root / INFO)

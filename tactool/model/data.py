@@ -36,7 +36,7 @@ MIN_STD = 1e-3  # a constant dimension (a gripper never used) must not blow up
 def dataset_schema(root: Path, views: Sequence[str]) -> dict[str, Any]:
     """What a model trained on this dataset depends on: fps, the features it reads (dtype, shape, names)
     and the tasks. A run refuses a dataset whose schema differs."""
-    from tactool.dataset.reader import info, tasks
+    from tactool.dataset.reader import info, manifest, tasks
 
     inf = info(root)
     feats = inf.get("features", {})
@@ -48,7 +48,9 @@ def dataset_schema(root: Path, views: Sequence[str]) -> dict[str, Any]:
                "names": feats[k].get("names")} for k in keys}
     for k in (VIEW_KEYS[v] for v in views):  # image sizes do not matter: every frame is resized
         out[k] = {"dtype": "image", "shape": [3], "names": None}
-    return {"fps": inf.get("fps"), "features": out, "tasks": tasks(root)}
+    gate = (manifest(root) or {}).get("gate") or {}
+    return {"fps": inf.get("fps"), "features": out, "tasks": tasks(root),
+            "gate": {"params": gate.get("params", {}), "resolution": gate.get("resolution", "raw")}}
 
 
 def schema_differences(trained: dict[str, Any], got: dict[str, Any]) -> list[str]:

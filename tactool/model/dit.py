@@ -123,6 +123,7 @@ class WamDiT(nn.Module):
     """F_theta of the world action model. `forward(noisy targets, c_noise, context) -> Targets`."""
 
     tactile_mask: Tensor  # (N,) bool, M of Eq. casa_logit
+    text_table: Tensor  # (n_tasks, text_dim) sentence embeddings, when the text encoder is fixed
     role: Tensor  # (N,) 0 clean context, 1 noisy target
 
     def __init__(self, cfg: WamConfig, text_table: Tensor | None = None) -> None:
@@ -225,7 +226,14 @@ class WamDiT(nn.Module):
 
     # -- forward -----------------------------------------------------------------------------------------
     def text_tokens(self, task: Tensor) -> Tensor:
-        table = self.task_emb(task) if self.task_emb is not None else self.text_table[task]  # type: ignore[index]
+        """Task indices (B,) into the model's table, or (with a fixed sentence-embedding table) text
+        embeddings (B, text_dim) of tasks it was not trained on."""
+        if task.is_floating_point():
+            if self.task_emb is not None:
+                raise ValueError("this model learned one embedding per task; it takes task indices only")
+            table = task.to(self.text_table.dtype)
+        else:
+            table = self.task_emb(task) if self.task_emb is not None else self.text_table[task]
         return self.text_norm(self.text_proj(table).view(task.shape[0], self.cfg.text_tokens, self.cfg.dim))
 
     def embed(self, y: Targets, c_noise: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:

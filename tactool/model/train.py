@@ -250,9 +250,9 @@ def train(dataset: Path | str, out: Path | str, cfg: WamConfig, encoder: Encoder
     ds = WamDataset(data, built.horizon)
     batches = Batches(ds, opts.batch, opts.seed, rank, world)
     bf16 = opts.precision == "bf16" or (opts.precision == "auto" and device.startswith("cuda"))
-    sched = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_multiplier(s, opts), last_epoch=-1)
-    for _ in range(start):  # the schedule is a pure function of the step; LambdaLR counts from 0
-        sched.step()
+    for g in optimizer.param_groups:  # the schedule is a pure function of the step: start a resume at its step
+        g.setdefault("initial_lr", g["lr"])
+    sched = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_multiplier(s, opts), last_epoch=start - 1)
     log = _LossLog(run / ck.LOSSES, start) if rank == 0 else None
     t0 = time.perf_counter()
     last: dict[str, float] = {}

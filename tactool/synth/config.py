@@ -64,6 +64,11 @@ class SynthConfig:
     `task` is one of TASKS or "mixed" (episode i gets TASKS[i % len(TASKS)]). `scale` resizes every image
     (0.25 gives 160x120 cameras and 100x175 tactile frames). `compressed` writes the cameras as JPEG
     CompressedImage. `drop_rate` is the probability that a camera or tactile frame is lost.
+
+    `cue` makes a hidden object property decide the motion, felt but never seen: each episode draws a side
+    (+1 or -1); the object's ridge presses the gel near its top or its bottom edge accordingly, while it
+    looks the same to both cameras; in sustained contact the object goes that way (+y or -y) and stays.
+    The task the world model ablation uses (tactile sensing is needed to move right).
     """
 
     format: str = "mcap"
@@ -74,6 +79,7 @@ class SynthConfig:
     scale: float = 1.0
     compressed: bool = False
     drop_rate: float = 0.01
+    cue: bool = False
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""

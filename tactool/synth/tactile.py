@@ -87,6 +87,9 @@ def frame_size(scale: float) -> tuple[int, int]:
     return max(16, round(FULL_W * scale)), max(16, round(FULL_H * scale))
 
 
+CUE_OFFSET = 0.25  # a cued object's ridge presses this fraction of the gel height above or below its centre
+
+
 class TactileRenderer:
     """Renders one finger's gel at any time of a script; `frame` must be called in increasing time."""
 
@@ -136,7 +139,7 @@ class TactileRenderer:
         v = float(np.interp(t_s, sc.t, sc.stroke_v))
         slip = (float(np.interp(t_s, sc.t, self.slip[:, 0])), float(np.interp(t_s, sc.t, self.slip[:, 1])))
         shear = (0.35 * g.mirror * CAL.shear_px * s * sc.spec.slide * v, CAL.shear_px * s * sc.spec.slide * v)
-        cx, cy = g.centre[0] + 0.3 * shear[0], g.centre[1] + 0.3 * shear[1]
+        cx, cy = g.centre[0] + 0.3 * shear[0], g.centre[1] + 0.3 * shear[1] + sc.cue * CUE_OFFSET * self.h
         ax, ay = g.axes[0] * load ** 0.5, g.axes[1] * load ** 0.5
         # The region holds the footprint, which is also where markers move, plus a marker's reach.
         mx, my = ax + abs(shear[0]) + 2 * g.radius + 2, ay + abs(shear[1]) + 2 * g.radius + 2

@@ -102,6 +102,9 @@ def _pose(pos: F64, yaw: float) -> F64:
     return t
 
 
+CUE_STROKE_M = 0.08  # sideways travel of a cued object in sustained contact
+
+
 @dataclass(frozen=True)
 class Script:
     """The dense 1 kHz truth that all streams sample."""
@@ -123,6 +126,7 @@ class Script:
     grasp_ns: int  # button 0 press
     release_ns: int  # button 1 press
     rng_seed: int
+    cue: int = 0  # SynthConfig.cue: the hidden side (+1 / -1) that sets the tactile imprint and the motion
 
     def sample(self, arr: F64, t_s: npt.ArrayLike) -> F64:
         """Linear interpolation of a dense column (or each column of a 2-D array) at times [s]."""
@@ -167,9 +171,13 @@ def build_script(cfg: SynthConfig, episode: int) -> Script:
 
     # Stroke cycles in multiples of one half, so the stroke ends at rest.
     cycles = max(0.5, round(2 * spec.strokes * rng.uniform(0.8, 1.2)) / 2)
+    # The cue comes from its own generator, so the rest of the episode is the same with and without it.
+    cue = int(np.random.default_rng([cfg.seed, episode, 7]).choice([-1, 1])) if cfg.cue else 0
     t_c, t_s0, t_s1, t_r1 = bounds[1], bounds[2], bounds[3], bounds[4]
     u = np.clip((t - t_s0) / max(t_s1 - t_s0, 1e-6), 0.0, 1.0)
     amp = np.array(spec.stroke) * rng.uniform(0.8, 1.2)
+    if cue:  # half a cycle: one move sideways, to the cue's side, held to the end of contact
+        cycles, amp = 0.5, np.array([0.0, CUE_STROKE_M * cue, 0.0])
     ang = 2 * np.pi * cycles * u
     rot = matrix_from_rotvec(np.array([0.0, 0.0, yaw]))
     offset = (amp @ rot.T)[None, :] * (0.5 * (1 - np.cos(ang)))[:, None]
@@ -211,7 +219,7 @@ def build_script(cfg: SynthConfig, episode: int) -> Script:
     return Script(episode=episode, task=task, spec=spec, start_ns=start_ns, seconds=secs, phases=phases, t=t,
                   q=q, width=width, contact=contact, stroke_v=stroke_v, stick=stick, obj_xy=obj_xy, obj_yaw=yaw,
                   grasp_ns=start_ns + int((t_c - 0.15) * 1e9), release_ns=start_ns + int((t_s1 - 0.1) * 1e9),
-                  rng_seed=cfg.seed + episode)
+                  rng_seed=cfg.seed + episode, cue=cue)
 
 
 def truth_from_script(s: Script) -> EpisodeTruth:

@@ -1,0 +1,230 @@
+"""Inference: samplers, the diffusion-step cache, TactilePolicy with its online gate, tactool eval / infer
+and the predictions in the viewer."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import default_collate
+
+from tactool.model import checkpoint as ck
+from tactool.model.config import make_config
+from tactool.model.data import WamDataset
+from tactool.model.evaluate import EvalOptions, evaluate, load_eval_data
+from tactool.model.policy import ObservationError, TactilePolicy
+from tactool.model.sample import SampleOptions, StepCache, karras_sigmas, sample
+from tactool.model.train import EncoderSpec, TrainOptions, to_model, train
+
+
+@pytest.fixture(scope="module")
+def run(small_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("inference") / "run"
+    train(small_dataset, out, make_config("vt-wam-bias", text_encoder="learned"), EncoderSpec("pixels", side=16),
+          TrainOptions(steps=30, batch=8, lr=1e-3, save_every=30))
+    return out
+
+
+@pytest.fixture(scope="module")
+def batch(run: Path, small_dataset: Path) -> tuple[Any, Any]:
+    r = ck.open_run(run)
+    data = load_eval_data(r, small_dataset, [0, 1])
+    ds = WamDataset(data, r.model_config.horizon)
+    b = default_collate([ds[i] for i in range(0, len(ds), 25)])
+    return ck.load_model(r), to_model(b, "cpu")[1]
+
+
+class Counting:
+    """Counts the model's block passes by wrapping run_blocks."""
+
+    def __init__(self, model: Any) -> None:
+        self.n = 0
+        self.orig = model.net.run_blocks
+        model.net.run_blocks = self
+
+    def __call__(self, *a: Any, **kw: Any) -> Any:
+        self.n += 1
+        return self.orig(*a, **kw)
+
+
+def test_karras_schedule() -> None:
+    s = karras_sigmas(SampleOptions(steps=10))
+    assert len(s) == 11 and s[0] == pytest.approx(80.0) and s[9] == pytest.approx(0.01) and s[10] == 0
+    assert torch.all(s[1:] < s[:-1])
+
+
+def test_adaptive_threshold_zero_equals_no_cache(batch: tuple[Any, Any]) -> None:
+    model, ctx = batch
+    plain = sample(model, ctx, SampleOptions(seed=3))
+    cache = StepCache("adaptive", threshold=0.0)
+    cached = sample(model, ctx, SampleOptions(seed=3), cache)
+    assert cache.block_runs == 10
+    assert torch.equal(plain.action, cached.action) and torch.equal(plain.image, cached.image)
+
+
+@pytest.mark.parametrize(("sampler", "calls"), [("euler", 10), ("heun", 19)])
+def test_fixed_schedule_runs_exactly_the_planned_calls(batch: tuple[Any, Any], sampler: str, calls: int) -> None:
+    model, ctx = batch
+    counter = Counting(model)
+    try:
+        cache = StepCache.paper()
+        sample(model, ctx, SampleOptions(sampler=sampler), cache)
+        assert counter.n == 2 and cache.computed == [1, 3] and cache.calls == calls
+        counter.n = 0
+        sample(model, ctx, SampleOptions(sampler=sampler), StepCache())
+        assert counter.n == calls
+        counter.n = 0
+        mask = [i % 3 == 0 for i in range(calls)]
+        cache = StepCache("mask", mask=mask)
+        sample(model, ctx, SampleOptions(sampler=sampler), cache)
+        assert counter.n == sum(mask) and cache.computed == [i + 1 for i, m in enumerate(mask) if m]
+        with pytest.raises(ValueError, match="mask has 3 entries"):
+            sample(model, ctx, SampleOptions(sampler=sampler), StepCache("mask", mask=[True, False, False]))
+    finally:
+        model.net.run_blocks = counter.orig
+
+
+def test_cache_is_reset_for_every_sample(batch: tuple[Any, Any]) -> None:
+    model, ctx = batch
+    cache = StepCache.paper()
+    a = sample(model, ctx, SampleOptions(seed=1), cache)
+    b = sample(model, ctx, SampleOptions(seed=1), cache)
+    assert torch.equal(a.action, b.action) and cache.block_runs == 2
+    c = sample(model, ctx, SampleOptions(seed=1), StepCache())
+    assert not torch.equal(a.action, c.action)  # the cache does change the result a little
+    assert (a.action - c.action).abs().max() < 0.5
+
+
+def test_adaptive_skips_with_a_large_threshold(batch: tuple[Any, Any]) -> None:
+    model, ctx = batch
+    cache = StepCache("adaptive", threshold=1e9)
+    sample(model, ctx, SampleOptions(), cache)
+    assert cache.computed == [1]
+
+
+def test_policy_online_gate_equals_the_dataset_gate(run: Path, lossless_dataset: Path) -> None:
+    """Frames stored losslessly: the policy's gate, from its own tactile history, is the ingest gate."""
+    from tactool.dataset.frames import episode_frames
+    from tactool.dataset.reader import episodes_table, read_columns
+
+    policy = TactilePolicy.from_run(run, sample_options=SampleOptions(steps=2))
+    ep = episodes_table(lossless_dataset)[1]
+    keys = ["observation.images.third_person", "observation.images.wrist", "observation.tactile.left",
+            "observation.tactile.right"]
+    streams = {k: episode_frames(lossless_dataset, k, ep) for k in keys}
+    cols = read_columns(lossless_dataset, ["observation.state", "observation.contact.gate"], [1])
+    task = str(ep["tasks"][0])
+    recorded = cols["observation.contact.gate"].reshape(-1)
+    n = int(np.argmax(recorded)) + 2  # up to the episode's strongest tactile change
+    gates = []
+    for t in range(n):
+        obs = {k: next(s) for k, s in streams.items()} | {"observation.state": cols["observation.state"][t],
+                                                          "task": task}
+        p = policy.predict(obs)
+        gates.append(p.gate)
+        if t == 0:
+            assert p.rho == 0.0 and p.action.shape == (20, 7) and p.future_image.shape == (2, 3, 16, 16)
+            assert p.future_tactile is not None and p.future_state.shape == (14,)
+            assert np.isfinite(p.action).all()
+    assert np.allclose(gates, recorded[:n], atol=1e-6)
+    assert max(gates) > 0.5  # the contact onset is in these frames
+    policy.reset()
+    obs = {k: next(s) for k, s in streams.items()} | {"observation.state": cols["observation.state"][n],
+                                                      "task": task}
+    assert policy.predict(obs).rho == 0.0
+
+
+def test_policy_validates_observations(run: Path) -> None:
+    policy = TactilePolicy.from_run(run, sample_options=SampleOptions(steps=1))
+    frame = np.zeros((48, 64, 3), np.uint8)
+    good = {"observation.images.third_person": frame, "observation.images.wrist": frame,
+            "observation.tactile.left": frame, "observation.tactile.right": frame,
+            "observation.state": np.zeros(14, np.float32), "task": policy.tasks[0]}
+    assert policy.predict(good).action.shape == (20, 7)
+    for change, msg in ((("observation.tactile.left", None), "observation.tactile.left"),
+                        (("observation.images.wrist", frame.astype(np.float32)), "uint8"),
+                        (("observation.state", np.zeros(13)), "14 finite values"),
+                        (("observation.state", np.full(14, np.nan)), "14 finite values"),
+                        (("task", "fly to the moon"), "not trained on")):
+        bad = dict(good)
+        if change[1] is None:
+            del bad[change[0]]
+        else:
+            bad[change[0]] = change[1]
+        with pytest.raises(ObservationError, match=msg):
+            policy.predict(bad)
+
+
+def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> None:
+    res = evaluate(run, small_dataset, [2], EvalOptions(every=10, batch=4, latency_samples=1,
+                                                        sample=SampleOptions(steps=3, seed=5)))
+    r = ck.open_run(run)
+    model = ck.load_model(r)
+    data = load_eval_data(r, small_dataset, [2])
+    ds = WamDataset(data, 20)
+    picks = list(range(0, len(ds), 10))
+    assert res["samples"] == len(picks) and res["episodes"] == [2] and res["episode_source"] == "given"
+    from tactool.model.sample import noise_like
+
+    num = den = 0.0
+    step1: list[float] = []
+    for b0 in range(0, len(picks), 4):
+        bt = default_collate([ds[i] for i in picks[b0:b0 + 4]])
+        _, ctx, _ = to_model(bt, "cpu")
+        y = sample(model, ctx, SampleOptions(steps=3, seed=5), StepCache(),
+                   noise_like(model, len(ctx.state), torch.Generator().manual_seed(5 + b0)))
+        pred = y.action.numpy().astype(np.float64) * data.norm.action_std + data.norm.action_mean
+        true = bt["action"].numpy().astype(np.float64) * data.norm.action_std + data.norm.action_mean
+        m = bt["action_mask"].numpy()
+        num += float((((pred - true) ** 2) * m[..., None]).sum())
+        den += float(m.sum()) * 7
+        step1.extend(((pred[:, 0] - true[:, 0]) ** 2).mean(axis=1).tolist())
+    direct = num / den
+    got = res["results"]["none"]
+    assert got["action_mse"] == pytest.approx(direct, rel=1e-4)
+    assert got["action_mse_step1"] == pytest.approx(float(np.mean(step1)), rel=1e-4)
+    assert set(got["action_mse_per_dim"]) == set(data.action_names)
+    assert res["results"]["paper"]["block_runs_per_chunk"] == 2 and got["block_runs_per_chunk"] == 3
+    assert got["latency_ms"] > 0 and set(got["future_latent_mse"]) == {"image", "tactile", "state"}
+    assert set(got["action_mse_by_phase"]) <= {"approach", "contact", "release"} and got["action_mse_by_phase"]
+
+
+def test_infer_and_view_predictions_cli(run: Path, small_dataset: Path, tmp_path: Path) -> None:
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "tactool", *args], capture_output=True, text=True, check=False)
+
+    p = cli("infer", str(run), str(small_dataset), "--episode", "1", "--out", str(tmp_path / "inf"), "--every", "4",
+            "--steps", "2", "--json", "--quiet")
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(p.stdout)
+    from tactool.model.infer import read_predictions
+
+    meta, cols = read_predictions(tmp_path / "inf")
+    assert meta["episode"] == 1 and len(cols["frame_index"]) == rep["frames"] and cols["frame_index"][:2] == [0, 4]
+    assert len(cols["action_pred"][0]) == 20 * 7
+    p = cli("view", str(small_dataset), "-e", "1", "--predictions", str(tmp_path / "inf"), "--save",
+            str(tmp_path / "p.rrd"), "--no-diff", "--quiet")
+    assert p.returncode == 0, p.stderr
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "p.rrd").stream().collect().stream():
+        if not chunk.is_static:
+            rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.to_record_batch().num_rows
+    n = int(meta["frames"])
+    assert rows.get("/plots/prediction_action", 0) >= n, rows
+    assert rows.get("/plots/prediction_future_latent_mse", 0) >= n, rows
+    p = cli("view", str(small_dataset), "-e", "2", "--predictions", str(tmp_path / "inf"), "--save",
+            str(tmp_path / "q.rrd"), "--quiet")
+    assert p.returncode == 1 and "episode 1, not 2" in p.stderr
+    p = cli("eval", str(run), str(small_dataset), "--episodes", "3", "--every", "20", "--steps", "2", "--json",
+            "--quiet")
+    assert p.returncode == 0, p.stderr
+    ev = json.loads(p.stdout)
+    assert set(ev["results"]) == {"none", "paper"} and ev["episodes"] == [3]
