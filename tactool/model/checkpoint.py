@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 
+from tactool.dataset.writer import write_json
 from tactool.errors import TactoolError
 from tactool.model.config import WamConfig
 from tactool.model.data import Normalizer
@@ -43,10 +44,6 @@ def _write_atomic(path: Path, data: bytes) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
-
-
-def write_json(path: Path, obj: Any) -> None:
-    _write_atomic(path, (json.dumps(obj, indent=2) + "\n").encode())
 
 
 def save_weights(path: Path, model: torch.nn.Module) -> None:

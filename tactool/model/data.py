@@ -122,6 +122,11 @@ class Normalizer:
         """(..., V, C, h, w) -> normalised per view and channel."""
         return ((x - self.latent_mean[..., None, None]) / self.latent_std[..., None, None]).astype(np.float32)
 
+    def unlatents(self, z: F32, views: slice) -> F32:
+        """(..., v, C, h, w) normalised latents of the views `views` -> the encoder's own scale."""
+        mean, std = self.latent_mean[views][..., None, None], self.latent_std[views][..., None, None]
+        return (z * std + mean).astype(np.float32)
+
 
 @dataclass
 class Episode:

@@ -63,14 +63,7 @@ class EDMDenoiser(nn.Module):
     def forward(self, noisy: Targets, sigma: Tensor, ctx: Context) -> Targets:
         pc = precond(sigma, self.cfg.sigma_data)
         out = self.net(noisy.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx)
-        parts = zip(_fields(noisy), _fields(out), strict=True)
-        den = [None if y is None or f is None else _bcast(pc.c_skip, y) * y + _bcast(pc.c_out, f) * f
-               for y, f in parts]
-        return Targets(*den)  # type: ignore[arg-type]
-
-
-def _fields(t: Targets) -> tuple[Tensor | None, ...]:
-    return (t.action, t.image, t.tactile, t.state)
+        return noisy.zip(out, lambda y, f: _bcast(pc.c_skip, y) * y + _bcast(pc.c_out, f) * f)
 
 
 @dataclass

@@ -41,6 +41,11 @@ class Targets:
         return Targets(fn(self.action), fn(self.image), None if self.tactile is None else fn(self.tactile),
                        fn(self.state))
 
+    def zip(self, other: Targets, fn: Callable[[Tensor, Tensor], Tensor]) -> Targets:
+        """fn applied part by part to two Targets of the same layout."""
+        tac = None if self.tactile is None or other.tactile is None else fn(self.tactile, other.tactile)
+        return Targets(fn(self.action, other.action), fn(self.image, other.image), tac, fn(self.state, other.state))
+
 
 @dataclass
 class Context:

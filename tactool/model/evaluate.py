@@ -65,9 +65,8 @@ def eval_episodes(root: Path, episodes: Sequence[int] | None) -> tuple[list[int]
 
 def load_eval_data(run: ck.Run, root: Path, episodes: Sequence[int] | None, device: str = "cpu") -> WamData:
     enc = run.config["encoder"]
-    spec = EncoderSpec(enc["name"], enc.get("weights"), enc.get("size"), enc.get("side"))
-    data = load_data(root, spec.make(device if device.startswith("cuda") else "cpu"), run.model_config,
-                     episodes=episodes, norm=run.norm)
+    encoder = EncoderSpec.from_config(enc).make(device if device.startswith("cuda") else "cpu")
+    data = load_data(root, encoder, run.model_config, episodes=episodes, norm=run.norm)
     check_schema(run.schema, data.schema, root, str(run.path))
     if data.encoder_key != enc.get("key"):
         raise DatasetError(f"{root}: latents from encoder {data.encoder_key}, the run was trained on {enc.get('key')}")

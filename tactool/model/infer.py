@@ -48,7 +48,7 @@ def infer_episode(run_path: Path | str, dataset: Path | str, episode: int, out: 
     if enc["name"] != "pixels":
         from tactool.model.train import EncoderSpec
 
-        e = EncoderSpec(enc["name"], enc.get("weights"), enc.get("size"), enc.get("side")).make("cpu")
+        e = EncoderSpec.from_config(enc).make("cpu")
         decoder = e if getattr(e, "can_decode", False) else None
     h, a = run.model_config.horizon, run.model_config.action_dim
     rows: dict[str, list[Any]] = {k: [] for k in ("frame_index", "action_pred", "action_true", "action_mask",
@@ -80,9 +80,9 @@ def infer_episode(run_path: Path | str, dataset: Path | str, episode: int, out: 
             rows["gate"].append(float(bt["gate"][j]))
         if "future_tactile_left_jpeg" in rows and y.tactile is not None and decoder is not None:
             tac = y.tactile.cpu().numpy()
+            z = norm.unlatents(tac, slice(2, 4))  # (B, 2, C, h, w)
             for side, vi in (("left", 0), ("right", 1)):
-                z = tac[:, vi] * norm.latent_std[2 + vi][:, None, None] + norm.latent_mean[2 + vi][:, None, None]
-                rows[f"future_tactile_{side}_jpeg"].extend(encode(f) for f in decoder.decode(z.astype(np.float32)))
+                rows[f"future_tactile_{side}_jpeg"].extend(encode(f) for f in decoder.decode(z[:, vi]))
         if progress is not None:
             progress(min(b0 + batch, len(picks)), len(picks))
     summary = action_errors(np.concatenate(all_pred), np.concatenate(all_true), np.concatenate(all_mask),

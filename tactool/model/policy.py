@@ -62,8 +62,7 @@ class TactilePolicy:
         self.model = ck.load_model(run, self.device)
         self.cfg = run.model_config
         enc = run.config["encoder"]
-        self.encoder = EncoderSpec(enc["name"], enc.get("weights"), enc.get("size"), enc.get("side")).make(
-            self.device if self.device.startswith("cuda") else "cpu")
+        self.encoder = EncoderSpec.from_config(enc).make(self.device if self.device.startswith("cuda") else "cpu")
         if self.encoder.key != enc.get("key"):
             raise TactoolError(f"{run.path}: the encoder now gives key {self.encoder.key}, the run was trained "
                                f"with {enc.get('key')} (other weights or settings?)")
@@ -141,12 +140,7 @@ class TactilePolicy:
         tac = y.tactile[0].cpu().numpy() if y.tactile is not None else None
         pred = Prediction(action, img, tac, fut_state, float(g), float(rho))
         if getattr(self.encoder, "can_decode", False):
-            pred.future_image_rgb = self.encoder.decode(_unnorm(img, norm.latent_mean[:2], norm.latent_std[:2]))
+            pred.future_image_rgb = self.encoder.decode(norm.unlatents(img, slice(0, 2)))
             if tac is not None:
-                pred.future_tactile_rgb = self.encoder.decode(_unnorm(tac, norm.latent_mean[2:4],
-                                                                      norm.latent_std[2:4]))
+                pred.future_tactile_rgb = self.encoder.decode(norm.unlatents(tac, slice(2, 4)))
         return pred
-
-
-def _unnorm(z: F32, mean: F32, std: F32) -> F32:
-    return (z * std[..., None, None] + mean[..., None, None]).astype(np.float32)

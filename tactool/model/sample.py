@@ -141,17 +141,12 @@ def _denoise(model: EDMDenoiser, y: Targets, sigma: float, ctx: Context, cache: 
     sig = torch.full((b,), sigma, device=dev, dtype=torch.float32)
     pc = precond(sig, model.cfg.sigma_data)
     f = cache.forward(model.net, y.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx)
-    return _zip(y, f, lambda a, o: _bcast(pc.c_skip, a) * a + _bcast(pc.c_out, o) * o)
-
-
-def _zip(a: Targets, b: Targets, f: Callable[[Tensor, Tensor], Tensor]) -> Targets:
-    tac = None if a.tactile is None or b.tactile is None else f(a.tactile, b.tactile)
-    return Targets(f(a.action, b.action), f(a.image, b.image), tac, f(a.state, b.state))
+    return y.zip(f, lambda a, o: _bcast(pc.c_skip, a) * a + _bcast(pc.c_out, o) * o)
 
 
 def _slope(y: Targets, denoised: Targets, sigma: float) -> Targets:
     """dy/dsigma of the probability-flow ODE: (y - D(y)) / sigma."""
-    return _zip(y, denoised, lambda a, o: (a - o) / sigma)
+    return y.zip(denoised, lambda a, o: (a - o) / sigma)
 
 
 def _euler(h: float) -> Callable[[Tensor, Tensor], Tensor]:
@@ -187,9 +182,9 @@ def sample(model: EDMDenoiser, ctx: Context, opts: SampleOptions = SampleOptions
     for i in range(opts.steps):
         s, s_next = sig[i], sig[i + 1]
         d = _slope(y, _denoise(model, y, s, ctx, cache), s)
-        y_next = _zip(y, d, _euler(s_next - s))
+        y_next = y.zip(d, _euler(s_next - s))
         if opts.sampler == "heun" and s_next > 0:
             d2 = _slope(y_next, _denoise(model, y_next, s_next, ctx, cache), s_next)
-            y_next = _zip(y, _zip(d, d2, lambda a, o: 0.5 * (a + o)), _euler(s_next - s))
+            y_next = y.zip(d.zip(d2, lambda a, o: 0.5 * (a + o)), _euler(s_next - s))
         y = y_next
     return y

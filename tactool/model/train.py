@@ -40,6 +40,11 @@ class EncoderSpec:
     size: int | None = None
     side: int | None = None  # pixels only
 
+    @classmethod
+    def from_config(cls, d: dict[str, Any]) -> EncoderSpec:
+        """The spec a run recorded in its config.json ("encoder")."""
+        return cls(d["name"], d.get("weights"), d.get("size"), d.get("side"))
+
     def make(self, device: str = "cpu") -> Any:
         from tactool.latent.encoders import make_encoder
 
