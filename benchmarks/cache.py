@@ -2,16 +2,19 @@
 error of both, in one run.
 
 A model is trained first (or `--run` gives one): `tiny` on synthetic play-mahjong with the tactile cue,
-6 training and 2 held-out episodes. Both samplers then draw the same noise for the same held-out
-contexts; latency is the median of single-chunk samples (batch 1), as a robot would call it. The cache is
-the paper's fixed schedule (full forward at calls 1 and 3, the blocks' residual reused at the others);
-the adaptive mode is measured beside it.
-The latency of the larger sizes (small, base) is measured too, on randomly initialised weights (the cost
-of a forward pass does not depend on them; training them here would take hours).
+6 training and 2 held-out episodes. Every sampler then draws the same noise for the same held-out
+contexts; latency is the median of single-chunk samples (batch 1), as a robot would call it. Measured:
+the paper's fixed schedule (full forward at calls 1 and 3, the blocks' residual reused at the others), the
+adaptive mode, and a schedule calibrated on the TRAINING episodes: the fewest full calls (2 or 3, call 1
+always full; the residual reused or extrapolated to first order) whose action MSE there stays within +5%
+of the uncached sampler. The held-out episodes never take part in the choice.
+The latency of larger sizes (small, base) is measured too, on randomly initialised weights (the cost of a
+forward pass does not depend on them).
 Target: >= 3x faster with the open-loop action MSE within +5% of the uncached sampler (the paper: 1.8x,
 1109 -> 619 ms on its GPU).
 
-usage: python benchmarks/cache.py [--train-steps 600] [--run RUN --dataset DS] [--sizes small] [--device cpu]
+usage: python benchmarks/cache.py [--size tiny] [--train-steps 600] [--run RUN --dataset DS] [--sizes small]
+       [--device cpu]
 """
 
 from __future__ import annotations
@@ -63,30 +66,83 @@ def main() -> None:
             print(f"trained vt-wam-bias-{args.size} ({tr.parameters:,} parameters) for {args.train_steps} steps in "
                   f"{time.perf_counter() - t0:.0f} s, final loss {tr.losses['total']:.3f}")
         assert ds is not None
+        t0 = time.perf_counter()
+        chosen, tried = calibrate(run, ds, args.device)
+        print(f"calibrated on the training episodes in {time.perf_counter() - t0:.0f} s: {chosen} "
+              f"({len(tried)} schedules tried; best of each size: " + ", ".join(
+                  f"{spec} {err:+.1%}" for spec, err in _best_per_size(tried)) + ")")
         res = evaluate(run, ds, None, EvalOptions(every=3, latency_samples=args.latency_samples, device=args.device,
-                                                  caches=("none", "paper", "adaptive")))
-        none, paper = res["results"]["none"], res["results"]["paper"]
+                                                  caches=("none", "paper", "adaptive", chosen)))
+        none = res["results"]["none"]
         print(f"{res['samples']} held-out chunks of episodes {res['episodes']}, euler 10 steps, "
               f"{torch.get_num_threads()} torch threads, {res['device']}")
-        print("  cache   ms/chunk  block runs  action MSE  step-1 MSE")
+        print("  cache            ms/chunk  block runs  action MSE  step-1 MSE  speed-up  MSE change")
         for name, r in res["results"].items():
             runs = f"{r['block_runs_per_chunk']:4d} of {r['denoiser_calls_per_chunk']:<3d}"
-            print(f"  {name:6s} {r['latency_ms']:9.1f}  {runs}"
-                  f"  {r['action_mse']:10.4g}  {r['action_mse_step1']:10.4g}")
-        speed = none["latency_ms"] / paper["latency_ms"]
-        change = paper["action_mse"] / none["action_mse"] - 1
-        print(f"speed-up {speed:.2f}x (target >= 3x), action MSE {change:+.1%} (target <= +5%): "
-              f"{'met' if speed >= 3 and change <= 0.05 else 'not met'}")
-        ada = res["results"]["adaptive"]
-        print(f"adaptive (threshold {ADAPTIVE_THRESHOLD}): {none['latency_ms'] / ada['latency_ms']:.2f}x, action MSE "
-              f"{ada['action_mse'] / none['action_mse'] - 1:+.1%}")
+            print(f"  {name:15s} {r['latency_ms']:9.1f}  {runs}  {r['action_mse']:10.4g}  {r['action_mse_step1']:10.4g}"
+                  f"  {none['latency_ms'] / r['latency_ms']:7.2f}x  {r['action_mse'] / none['action_mse'] - 1:+10.1%}")
+        for name in ("paper", chosen):
+            r = res["results"][name]
+            speed = none["latency_ms"] / r["latency_ms"]
+            change = r["action_mse"] / none["action_mse"] - 1
+            print(f"{name}: speed-up {speed:.2f}x (target >= 3x), action MSE {change:+.1%} (target <= +5%): "
+                  f"{'met' if speed >= 3 and change <= 0.05 else 'not met'}")
+        print(f"(adaptive: threshold {ADAPTIVE_THRESHOLD})")
         for size in [s for s in args.sizes.split(",") if s]:
-            _random_weights_latency(run, size, args.device, args.latency_samples)
+            _random_weights_latency(run, size, args.device, args.latency_samples, ("paper", chosen))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _random_weights_latency(run: Path, size: str, device: str, n: int) -> None:
+def calibrate(run: Path, dataset: Path, device: str, tolerance: float = 0.05) -> tuple[str, list[tuple[str, float]]]:
+    """The cache schedule with the fewest full calls whose action MSE on contexts of the training episodes
+    stays within `tolerance` of the uncached sampler (ties: the smaller error); every schedule tried."""
+    import itertools
+
+    from torch.utils.data import default_collate
+
+    from tactool.model import checkpoint as ck
+    from tactool.model.data import WamDataset, split_episodes
+    from tactool.model.evaluate import action_errors, load_eval_data, make_cache, predict_batch
+    from tactool.model.sample import SampleOptions
+
+    r = ck.open_run(run)
+    data = load_eval_data(r, dataset, split_episodes(dataset, "train"), device)
+    model = ck.load_model(r, device)
+    ds = WamDataset(data, r.model_config.horizon)
+    picks = list(range(0, len(ds), 6))[:96]
+    batch = default_collate([ds[i] for i in picks])
+    true, mask = data.norm.unaction(batch["action"].numpy()), batch["action_mask"].numpy()
+
+    def mse(spec: str) -> float:
+        y = predict_batch(model, batch, SampleOptions(), make_cache(spec), 0, device)
+        return float(action_errors(data.norm.unaction(y.action.cpu().numpy()), true, mask,
+                                   data.action_names)["action_mse"])
+
+    base = mse("none")
+    tried: list[tuple[str, float]] = []
+    calls = SampleOptions().calls
+    for k in (2, 3):
+        for rest in itertools.combinations(range(2, calls + 1), k - 1):
+            for kind in ("fixed", "taylor"):
+                spec = f"{kind}:" + "/".join(map(str, (1, *rest)))
+                tried.append((spec, mse(spec) / base - 1))
+        ok = [t for t in tried if t[0].count("/") == k - 1 and t[1] <= tolerance]
+        if ok:
+            return min(ok, key=lambda t: t[1])[0], tried
+    return min(tried, key=lambda t: t[1])[0], tried
+
+
+def _best_per_size(tried: list[tuple[str, float]]) -> list[tuple[str, float]]:
+    best: dict[int, tuple[str, float]] = {}
+    for spec, err in tried:
+        k = spec.count("/") + 1
+        if k not in best or err < best[k][1]:
+            best[k] = (spec, err)
+    return [best[k] for k in sorted(best)]
+
+
+def _random_weights_latency(run: Path, size: str, device: str, n: int, caches: tuple[str, ...]) -> None:
     """ms per chunk of a model of `size` with the trained run's data shapes and random weights."""
     import statistics
 
@@ -94,7 +150,8 @@ def _random_weights_latency(run: Path, size: str, device: str, n: int) -> None:
 
     from tactool.model import checkpoint as ck
     from tactool.model.config import make_config
-    from tactool.model.sample import SampleOptions, StepCache, noise_like, sample
+    from tactool.model.evaluate import make_cache
+    from tactool.model.sample import SampleOptions, noise_like, sample
 
     trained = ck.open_run(run).model_config
     cfg = make_config(trained.variant, size, text_encoder="learned").with_data(
@@ -108,20 +165,20 @@ def _random_weights_latency(run: Path, size: str, device: str, n: int) -> None:
     ctx = Context(torch.randn(1, len(cfg.views), c, h, w, device=device), torch.randn(1, cfg.state_dim, device=device),
                   torch.zeros(1, dtype=torch.long, device=device), torch.full((1,), 0.6, device=device))
     times: dict[str, float] = {}
-    for name, make in (("none", StepCache), ("paper", StepCache.paper)):
+    for name in ("none", *caches):
         ms = []
         for i in range(n + 1):
             noise = noise_like(model, 1, torch.Generator().manual_seed(i), device)
             t0 = time.perf_counter()
-            sample(model, ctx, SampleOptions(), make(), noise)
+            sample(model, ctx, SampleOptions(), make_cache(name), noise)
             if device.startswith("cuda"):
                 torch.cuda.synchronize()
             if i:
                 ms.append((time.perf_counter() - t0) * 1000)
         times[name] = statistics.median(ms)
     print(f"{cfg.name} ({sum(p.numel() for p in model.parameters()) / 1e6:.1f} M parameters, {model.net.n_tokens} "
-          f"tokens, random weights): {times['none']:.0f} ms -> {times['paper']:.0f} ms per chunk, "
-          f"{times['none'] / times['paper']:.2f}x")
+          f"tokens, random weights): none {times['none']:.0f} ms per chunk; " + ", ".join(
+              f"{c} {times[c]:.0f} ms ({times['none'] / times[c]:.2f}x)" for c in caches))
 
 
 if __name__ == "__main__":

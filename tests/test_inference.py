@@ -3,6 +3,7 @@ and the predictions in the viewer."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -12,6 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 from torch.utils.data import default_collate
 
 from tactool.model import checkpoint as ck
@@ -19,7 +21,7 @@ from tactool.model.config import make_config
 from tactool.model.data import WamDataset
 from tactool.model.evaluate import EvalOptions, evaluate, load_eval_data
 from tactool.model.policy import ObservationError, TactilePolicy
-from tactool.model.sample import SampleOptions, StepCache, karras_sigmas, sample
+from tactool.model.sample import SampleOptions, StepCache, karras_sigmas, noise_like, sample
 from tactool.model.train import EncoderSpec, TrainOptions, to_model, train
 
 
@@ -59,6 +61,22 @@ def test_karras_schedule() -> None:
     assert torch.all(s[1:] < s[:-1])
 
 
+def test_uncached_sampler_is_euler_over_the_denoiser(batch: tuple[Any, Any]) -> None:
+    """The sampler embeds the context once per sample; that must not change what the denoiser computes."""
+    model, ctx = batch
+    opts = SampleOptions(steps=4, seed=2)
+    noise = noise_like(model, ctx.state.shape[0], torch.Generator().manual_seed(2))
+    sig = karras_sigmas(opts).tolist()
+    y = noise.map(lambda t: t * sig[0])
+    with torch.no_grad():
+        for s, s_next in itertools.pairwise(sig):
+            d = model(y, torch.full((ctx.state.shape[0],), s), ctx)
+            y = y.zip(d, lambda a, o, s=s, s_next=s_next: a + (s_next - s) * (a - o) / s)
+    got = sample(model, ctx, opts, noise=noise)
+    torch.testing.assert_close(got.action, y.action, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(got.image, y.image, rtol=1e-5, atol=1e-5)
+
+
 def test_adaptive_threshold_zero_equals_no_cache(batch: tuple[Any, Any]) -> None:
     model, ctx = batch
     plain = sample(model, ctx, SampleOptions(seed=3))
@@ -88,6 +106,30 @@ def test_fixed_schedule_runs_exactly_the_planned_calls(batch: tuple[Any, Any], s
             sample(model, ctx, SampleOptions(sampler=sampler), StepCache("mask", mask=[True, False, False]))
     finally:
         model.net.run_blocks = counter.orig
+
+
+def test_first_order_cache_extrapolates_the_residual(batch: tuple[Any, Any]) -> None:
+    """order 1: a cached call adds the last residual plus its slope in c_noise from the last two full calls."""
+    model, ctx = batch
+    net = model.net
+    ys = [noise_like(model, ctx.state.shape[0], torch.Generator().manual_seed(i)) for i in range(3)]
+    us = [torch.full((ctx.state.shape[0],), u) for u in (1.0, 0.5, -0.25)]
+    cache = StepCache("mask", mask=(True, True, False), order=1)
+    with torch.no_grad():
+        got = [cache.forward(net, y, u, ctx) for y, u in zip(ys, us, strict=True)][-1]
+        res = []
+        for y, u in zip(ys[:2], us[:2], strict=True):
+            x, cond, text = net.embed(y, u, ctx)
+            res.append(net.run_blocks(x, cond, text, ctx.gate) - x)
+        x, cond, text = net.embed(ys[2], us[2], ctx)
+        want = net.head(x + res[1] + (res[1] - res[0]) / (0.5 - 1.0) * (-0.25 - 0.5), cond, model.cfg.horizon)
+        plain = StepCache("mask", mask=(True, True, False))
+        reused = [plain.forward(net, y, u, ctx) for y, u in zip(ys, us, strict=True)][-1]
+    assert cache.block_runs == 2 and cache.computed == [1, 2]
+    torch.testing.assert_close(got.action, want.action, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(got.action, reused.action)
+    with pytest.raises(ValueError, match="order"):
+        StepCache(order=2)
 
 
 def test_cache_is_reset_for_every_sample(batch: tuple[Any, Any]) -> None:
@@ -170,7 +212,6 @@ def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> No
     ds = WamDataset(data, 20)
     picks = list(range(0, len(ds), 10))
     assert res["samples"] == len(picks) and res["episodes"] == [2] and res["episode_source"] == "given"
-    from tactool.model.sample import noise_like
 
     num = den = 0.0
     step1: list[float] = []
@@ -179,12 +220,16 @@ def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> No
         _, ctx, _ = to_model(bt, "cpu")
         y = sample(model, ctx, SampleOptions(steps=3, seed=5), StepCache(),
                    noise_like(model, len(ctx.state), torch.Generator().manual_seed(5 + b0)))
-        pred = y.action.numpy().astype(np.float64) * data.norm.action_std + data.norm.action_mean
-        true = bt["action"].numpy().astype(np.float64) * data.norm.action_std + data.norm.action_mean
+        pred = data.norm.unaction(y.action.numpy()).astype(np.float64)
+        true = data.norm.unaction(bt["action"].numpy()).astype(np.float64)
+        sq = (pred - true) ** 2  # the rotation part as the rotation error's rotation vector
+        rot_err = Rotation.from_rotvec(true[..., 3:6].reshape(-1, 3)).inv() * Rotation.from_rotvec(
+            pred[..., 3:6].reshape(-1, 3))
+        sq[..., 3:6] = (rot_err.as_rotvec() ** 2).reshape(sq[..., 3:6].shape)
         m = bt["action_mask"].numpy()
-        num += float((((pred - true) ** 2) * m[..., None]).sum())
+        num += float((sq * m[..., None]).sum())
         den += float(m.sum()) * 7
-        step1.extend(((pred[:, 0] - true[:, 0]) ** 2).mean(axis=1).tolist())
+        step1.extend(sq[:, 0].mean(axis=1).tolist())
     direct = num / den
     got = res["results"]["none"]
     assert got["action_mse"] == pytest.approx(direct, rel=1e-4)

@@ -17,7 +17,7 @@ import torch
 from tactool.errors import DatasetError, Interrupted
 from tactool.model import checkpoint as ck
 from tactool.model.config import ATTENTION, SIZES, VARIANTS, WamConfig, choose_patch, make_config
-from tactool.model.data import WamDataset, load_data, schema_differences
+from tactool.model.data import Normalizer, WamDataset, load_data, rotation_start, schema_differences
 from tactool.model.diffusion import denoise_loss, precond, sample_sigma
 from tactool.model.dit import Context, Targets, WamDiT
 from tactool.model.train import Batches, EncoderSpec, TrainOptions, lr_multiplier, to_model, train
@@ -166,6 +166,51 @@ def test_lr_schedule_follows_the_paper_and_scales() -> None:
 @pytest.fixture(scope="module")
 def data(small_dataset: Path) -> Any:
     return load_data(small_dataset, ENC.make(), make_config("vt-wam-bias", text_encoder="learned"))
+
+
+def test_rotation_is_normalised_relative_to_the_mean_orientation(data: Any) -> None:
+    """Near a rotation of pi the two signs of a rotation vector are the same pose; both must normalise alike,
+    and unaction must give back the same rotation."""
+    from scipy.spatial.transform import Rotation
+
+    norm = data.norm
+    assert norm.rot_ref is not None and norm.action_rot == rotation_start(data.action_names) == 3
+    assert norm.state_rot == rotation_start(data.state_names)
+    rng = np.random.default_rng(0)
+    pose = (Rotation.from_rotvec([math.pi - 0.05, 0.0, 0.0]) * Rotation.from_rotvec(rng.normal(0, 0.1, (16, 3))))
+    r = pose.as_rotvec()
+    flipped = r - 2 * math.pi * r / np.linalg.norm(r, axis=1, keepdims=True)  # same rotations, other branch
+    a = np.zeros((16, 7), np.float32)
+    a[:, :3], a[:, 6] = rng.normal(0, 0.1, (16, 3)), 1.0
+    a1, a2 = a.copy(), a.copy()
+    a1[:, 3:6], a2[:, 3:6] = r, flipped
+    np.testing.assert_allclose(norm.action(a1), norm.action(a2), atol=1e-4)
+    back = norm.unaction(norm.action(a2))
+    np.testing.assert_allclose(back[:, :3], a[:, :3], atol=1e-5)
+    err = (Rotation.from_rotvec(back[:, 3:6]).inv() * pose).magnitude()
+    assert err.max() < 1e-4
+    # the training actions are no longer bimodal: relative rotations are small
+    rot = np.concatenate([e.action for e in data.episodes])[:, 3:6] * norm.action_std[3:6] + norm.action_mean[3:6]
+    assert np.abs(rot).max() < 1.0
+    d = Normalizer.from_dict(json.loads(json.dumps(norm.to_dict())))
+    np.testing.assert_array_equal(d.action(a1), norm.action(a1))
+
+
+def test_action_errors_count_equal_rotations_as_exact() -> None:
+    from tactool.model.evaluate import action_errors
+
+    names = ["ee_x", "ee_y", "ee_z", "ee_rx", "ee_ry", "ee_rz", "gripper_close"]
+    true = np.zeros((2, 3, 7), np.float32)
+    true[..., 3] = math.pi - 1e-3
+    pred = true.copy()
+    pred[..., 3] = -(math.pi + 1e-3)  # the same rotation about x, written with the other sign
+    pred[..., 0] += 0.1
+    res = action_errors(pred, true, np.ones((2, 3)), names)
+    assert res["action_mse_per_dim"]["ee_rx"] < 1e-9
+    assert res["action_mse_per_dim"]["ee_x"] == pytest.approx(0.01, rel=1e-5)
+    pred[..., 3] = math.pi - 1e-3 - 0.2  # 0.2 rad about x
+    assert action_errors(pred, true, np.ones((2, 3)), names)["action_mse_per_dim"]["ee_rx"] == pytest.approx(
+        0.04, rel=1e-4)
 
 
 def test_samples(data: Any) -> None:

@@ -10,7 +10,8 @@ import typer
 from tactool.cli.common import console, print_json, progress_bar
 
 CACHE_HELP = ("Diffusion-step cache: none | paper (full forward at calls 1 and 3, the blocks' residual reused) | "
-              "adaptive (full when the modulated input has changed enough, TeaCache-like).")
+              "adaptive[:THRESHOLD] (full when the modulated input has changed enough, TeaCache-like; 0.3) | "
+              "fixed:1/6/7 (full at those calls) | taylor:1/6/7 (the same, residual extrapolated to first order).")
 
 
 def _sample_options(steps: int, sampler: str, seed: int) -> Any:
@@ -66,7 +67,8 @@ def evaluate(
     episodes: str | None = typer.Option(None, "--episodes", help="Comma-separated episode indices (default: "
                                         "the dataset's validation split, else all)."),
     every: int = typer.Option(5, "--every", min=1, help="Evaluate at every N-th frame."),
-    caches: str = typer.Option("none,paper", "--caches", help="Cache modes to compare: none, paper, adaptive."),
+    caches: str = typer.Option("none,paper", "--caches", help="Cache modes to compare, comma-separated: none, "
+                               "paper, adaptive[:THRESHOLD], fixed:1/6/7, taylor:1/6/7 (see `tactool infer --help`)."),
     steps: int = typer.Option(10, "--steps", min=1),
     sampler: str = typer.Option("euler", "--sampler", help="euler | heun"),
     seed: int = typer.Option(0, "--seed"),
@@ -82,6 +84,8 @@ def evaluate(
       tactool eval runs/peel datasets/peel --json
 
       tactool eval runs/peel datasets/peel --episodes 0,3,7 --every 1 --sampler heun
+
+      tactool eval runs/peel datasets/peel --caches none,paper,taylor:1/6/7,adaptive:0.2
     """
     from tactool.model.evaluate import EvalOptions
     from tactool.model.evaluate import evaluate as run_eval

@@ -25,7 +25,7 @@ def ablation(
     as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
     quiet: bool = typer.Option(False, "--quiet", "-q"),
 ) -> None:
-    """Train visual-wam, vt-wam and vt-wam-bias (tiny, CPU, one seed) on synthetic play-mahjong whose
+    """Train visual-wam, vt-wam and vt-wam-bias (tiny, CPU, three seeds) on synthetic play-mahjong whose
     motion depends on a cue only the tactile sensors see, and compare their open-loop action errors on
     held-out episodes (about 30 minutes on 2 cores with the defaults; finished runs are reused).
 

@@ -6,8 +6,9 @@ with tactile, both fingertips; observation.state; the task; g_t from observation
 targets: the action chunk a_t..a_{t+H-1} (padded with the last action and masked past the episode end),
 the latents and the state at t+H (the last frame where t+H is past the end).
 
-State and action are normalised to zero mean and unit variance with the dataset's meta/stats.json; latents
-per view and channel with statistics of the training episodes. Both are stored with the model.
+State and action are normalised to zero mean and unit variance with the dataset's meta/stats.json (the
+end-effector rotation relative to the mean orientation first, see Normalizer); latents per view and channel
+with statistics of the training episodes. Both are stored with the model.
 """
 
 from __future__ import annotations
@@ -92,31 +93,87 @@ def split_episodes(root: Path, split: str | None) -> list[int] | None:
     return out
 
 
+ROTATION_NAMES = ("ee_rx", "ee_ry", "ee_rz")  # a rotation vector among state / action names
+
+
+def rotation_start(names: Sequence[str]) -> int | None:
+    """Where the end-effector rotation vector starts in `names`, None if it is not there."""
+    names = list(names)
+    for i in range(len(names) - 2):
+        if tuple(names[i:i + 3]) == ROTATION_NAMES:
+            return i
+    return None
+
+
 @dataclass
 class Normalizer:
+    """Zero mean, unit variance. The end-effector rotation vector is first expressed relative to a reference
+    orientation (the mean of the training states): a Panda pointing down sits near a rotation of pi, where
+    the rotation vector's sign flips between equal poses, so raw components are bimodal and cannot be
+    regressed. Relative to the reference they are small and continuous; unaction maps them back."""
+
     state_mean: F32
     state_std: F32
     action_mean: F32
     action_std: F32
     latent_mean: F32  # (V, C)
     latent_std: F32
+    rot_ref: F32 | None = None  # reference orientation, a rotation vector
+    state_rot: int | None = None  # index of ee_rx in the state / the action
+    action_rot: int | None = None
 
-    def to_dict(self) -> dict[str, list[Any]]:
-        return {k: np.asarray(getattr(self, k)).tolist() for k in
-                ("state_mean", "state_std", "action_mean", "action_std", "latent_mean", "latent_std")}
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {k: np.asarray(getattr(self, k)).tolist() for k in
+                               ("state_mean", "state_std", "action_mean", "action_std", "latent_mean", "latent_std")}
+        if self.rot_ref is not None:
+            out.update(rot_ref=np.asarray(self.rot_ref).tolist(), state_rot=self.state_rot, action_rot=self.action_rot)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Normalizer:
-        return cls(**{k: np.asarray(v, np.float32) for k, v in d.items()})
+        def arr(k: str) -> F32:
+            return np.asarray(d[k], np.float32)
+
+        def idx(k: str) -> int | None:
+            return None if d.get(k) is None else int(d[k])
+
+        return cls(arr("state_mean"), arr("state_std"), arr("action_mean"), arr("action_std"), arr("latent_mean"),
+                   arr("latent_std"), None if d.get("rot_ref") is None else arr("rot_ref"), idx("state_rot"),
+                   idx("action_rot"))
+
+    def _relative(self, x: npt.ArrayLike, at: int | None) -> npt.NDArray[np.float64]:
+        out = np.array(x, np.float64)
+        if at is not None and self.rot_ref is not None:
+            from scipy.spatial.transform import Rotation
+
+            r = out[..., at:at + 3]
+            rel = Rotation.from_rotvec(self.rot_ref).inv() * Rotation.from_rotvec(r.reshape(-1, 3))
+            out[..., at:at + 3] = rel.as_rotvec().reshape(r.shape)
+        return out
+
+    def _absolute(self, x: npt.NDArray[np.float64], at: int | None) -> npt.NDArray[np.float64]:
+        if at is not None and self.rot_ref is not None:
+            from scipy.spatial.transform import Rotation
+
+            r = x[..., at:at + 3]
+            ab = Rotation.from_rotvec(self.rot_ref) * Rotation.from_rotvec(r.reshape(-1, 3))
+            x[..., at:at + 3] = ab.as_rotvec().reshape(r.shape)
+        return x
 
     def state(self, x: npt.ArrayLike) -> F32:
-        return ((np.asarray(x, np.float32) - self.state_mean) / self.state_std).astype(np.float32)
+        return ((self._relative(x, self.state_rot) - self.state_mean) / self.state_std).astype(np.float32)
+
+    def unstate(self, x: npt.ArrayLike) -> F32:
+        raw = np.asarray(x, np.float64) * self.state_std + self.state_mean
+        return self._absolute(raw, self.state_rot).astype(np.float32)
 
     def action(self, x: npt.ArrayLike) -> F32:
-        return ((np.asarray(x, np.float32) - self.action_mean) / self.action_std).astype(np.float32)
+        return ((self._relative(x, self.action_rot) - self.action_mean) / self.action_std).astype(np.float32)
 
     def unaction(self, x: npt.ArrayLike) -> F32:
-        return (np.asarray(x, np.float32) * self.action_std + self.action_mean).astype(np.float32)
+        """Normalised actions -> the dataset's units (a rotation vector equal, as a rotation, to the recorded one)."""
+        raw = np.asarray(x, np.float64) * self.action_std + self.action_mean
+        return self._absolute(raw, self.action_rot).astype(np.float32)
 
     def latents(self, x: F32) -> F32:
         """(..., V, C, h, w) -> normalised per view and channel."""
@@ -126,6 +183,31 @@ class Normalizer:
         """(..., v, C, h, w) normalised latents of the views `views` -> the encoder's own scale."""
         mean, std = self.latent_mean[views][..., None, None], self.latent_std[views][..., None, None]
         return (z * std + mean).astype(np.float32)
+
+
+def fit_normalizer(root: Path, states: list[F32], actions: list[F32], latents: list[F32],
+                   state_names: Sequence[str], action_names: Sequence[str]) -> Normalizer:
+    """Statistics of the training episodes: meta/stats.json for state and action, except the rotation
+    dimensions, which are measured here relative to the mean orientation; latents per view and channel."""
+    from scipy.spatial.transform import Rotation
+
+    sm, ss = _stats(root, STATE)
+    am, as_ = _stats(root, ACTION)
+    allz = np.concatenate(latents)  # (N, V, C, h, w)
+    lm = allz.mean(axis=(0, 3, 4)).astype(np.float32)
+    ls = np.maximum(allz.std(axis=(0, 3, 4)), MIN_STD).astype(np.float32)
+    si, ai = rotation_start(state_names), rotation_start(action_names)
+    if si is None:
+        return Normalizer(sm, ss, am, as_, lm, ls)
+    state = np.concatenate(states).astype(np.float64)
+    ref = Rotation.from_rotvec(state[:, si:si + 3]).mean().as_rotvec().astype(np.float32)
+    norm = Normalizer(sm, ss, am, as_, lm, ls, ref, si, ai)
+    for at, arrs, mean, std in ((si, states, sm, ss), (ai, actions, am, as_)):
+        if at is not None:
+            rel = norm._relative(np.concatenate(arrs), at)[:, at:at + 3]
+            mean[at:at + 3] = rel.mean(axis=0)
+            std[at:at + 3] = np.maximum(rel.std(axis=0), MIN_STD)
+    return norm
 
 
 @dataclass
@@ -214,18 +296,15 @@ def load_data(root: Path | str, encoder: Any, cfg: WamConfig, *, episodes: Seque
         raw.append((int(ep), lat, state, action, gate, int(data["task_index"][rows][0])))
     if not raw:
         raise DatasetError(f"{root}: no episodes to train on")
+    state_names, action_names = _names(schema, STATE, raw[0][2].shape[1]), _names(schema, ACTION, raw[0][3].shape[1])
     if norm is None:
-        sm, ss = _stats(root, STATE)
-        am, as_ = _stats(root, ACTION)
-        allz = np.concatenate([r[1] for r in raw])  # (N, V, C, h, w)
-        lm = allz.mean(axis=(0, 3, 4)).astype(np.float32)
-        ls = np.maximum(allz.std(axis=(0, 3, 4)), MIN_STD).astype(np.float32)
-        norm = Normalizer(sm, ss, am, as_, lm, ls)
+        norm = fit_normalizer(root, [r[2] for r in raw], [r[3] for r in raw], [r[1] for r in raw],
+                              state_names, action_names)
     episodes_out = [Episode(ep, norm.latents(lat), norm.state(st), norm.action(ac), g, task)
                     for ep, lat, st, ac, g, task in raw]
     c, h, w = table.latent_shape
     return WamData(root, episodes_out, norm, schema, table.encoder_key, (int(c), int(h), int(w)), tuple(views),
-                   _names(schema, STATE, raw[0][2].shape[1]), _names(schema, ACTION, raw[0][3].shape[1]))
+                   state_names, action_names)
 
 
 def _feature_keys(root: Path) -> set[str]:

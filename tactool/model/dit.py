@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -56,6 +57,12 @@ class Context:
     state: Tensor
     task: Tensor
     gate: Tensor
+
+
+class ContextTokens(NamedTuple):
+    tokens: Tensor  # (B, n_context, D): the context frames and the current state
+    text: Tensor  # (B, K, D)
+    pooled: Tensor  # (B, D)
 
 
 def timestep_embedding(x: Tensor, dim: int) -> Tensor:
@@ -241,15 +248,22 @@ class WamDiT(nn.Module):
             table = self.task_emb(task) if self.task_emb is not None else self.text_table[task]
         return self.text_norm(self.text_proj(table).view(task.shape[0], self.cfg.text_tokens, self.cfg.dim))
 
-    def embed(self, y: Targets, c_noise: Tensor, ctx: Context) -> tuple[Tensor, Tensor, Tensor]:
-        """Tokens (B, N, D), conditioning (B, 2, D) and text tokens (B, K, D)."""
-        cfg = self.cfg
+    def embed_context(self, ctx: Context) -> ContextTokens:
+        """The tokens that do not depend on the noise level: a sampler computes them once per sample."""
         if ctx.latents.shape[1] != self.n_views:
             raise ValueError(f"context has {ctx.latents.shape[1]} views, the model expects {self.n_views} "
-                             f"({', '.join(cfg.views)})")
-        parts = [self._frames(ctx.latents, list(range(self.n_views)), False),
-                 self.state_in(ctx.state)[:, None],
-                 self._frames(y.image, [0, 1], True)]
+                             f"({', '.join(self.cfg.views)})")
+        tokens = torch.cat([self._frames(ctx.latents, list(range(self.n_views)), False),
+                            self.state_in(ctx.state)[:, None]], dim=1)
+        text = self.text_tokens(ctx.task)
+        return ContextTokens(tokens, text, text.mean(dim=1))
+
+    def embed(self, y: Targets, c_noise: Tensor, ctx: Context,
+              pre: ContextTokens | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Tokens (B, N, D), conditioning (B, 2, D) and text tokens (B, K, D). `pre`: embed_context(ctx)."""
+        cfg = self.cfg
+        pre = pre if pre is not None else self.embed_context(ctx)
+        parts = [pre.tokens, self._frames(y.image, [0, 1], True)]
         if cfg.tactile:
             if y.tactile is None:
                 raise ValueError("this model predicts tactile latents: targets need a tactile part")
@@ -260,11 +274,9 @@ class WamDiT(nn.Module):
         else:
             parts.append(self.action_in(y.action) + self.chunk_emb[None, : y.action.shape[1]])
         x = torch.cat(parts, dim=1)  # (B, N, D)
-        text = self.text_tokens(ctx.task)
-        pooled = text.mean(dim=1)
         t = self.t_mlp(timestep_embedding(c_noise, cfg.dim))
-        cond = torch.stack([self.clean.expand_as(t) + pooled, t + pooled], dim=1)  # (B, 2, D)
-        return x, cond, text
+        cond = torch.stack([self.clean.expand_as(t) + pre.pooled, t + pre.pooled], dim=1)  # (B, 2, D)
+        return x, cond, pre.text
 
     def run_blocks(self, x: Tensor, cond: Tensor, text: Tensor, gate: Tensor,
                    blocks: range | None = None) -> Tensor:

@@ -21,7 +21,7 @@ from torch.utils.data import default_collate
 
 from tactool.errors import DatasetError
 from tactool.model import checkpoint as ck
-from tactool.model.data import WamData, WamDataset, check_schema, load_data, split_episodes
+from tactool.model.data import WamData, WamDataset, check_schema, load_data, rotation_start, split_episodes
 from tactool.model.diffusion import EDMDenoiser
 from tactool.model.dit import Targets
 from tactool.model.sample import SampleOptions, StepCache, noise_like, sample
@@ -31,6 +31,27 @@ F32 = npt.NDArray[np.float32]
 ADAPTIVE_THRESHOLD = 0.3  # accumulated relative L1 change of the modulated input before a full call
 CACHES: dict[str, Callable[[], StepCache]] = {"none": StepCache, "paper": StepCache.paper,
                                              "adaptive": lambda: StepCache("adaptive", threshold=ADAPTIVE_THRESHOLD)}
+CACHE_SPECS = ("none", "paper", "adaptive[:THRESHOLD]", "fixed:CALLS", "taylor:CALLS")
+
+
+def make_cache(spec: str) -> StepCache:
+    """A cache from its name: none, paper, adaptive (threshold 0.3) or adaptive:0.2, fixed:1/6/7 (full at
+    those 1-based denoiser calls, the residual reused), taylor:1/6/7 (the same, residual extrapolated to
+    first order)."""
+    name, _, arg = spec.partition(":")
+    try:
+        if name in CACHES and not arg:
+            return CACHES[name]()
+        if name == "adaptive":
+            return StepCache("adaptive", threshold=float(arg))
+        if name in ("fixed", "taylor") and arg:
+            calls = tuple(int(c) for c in arg.split("/"))
+            if min(calls) < 1:
+                raise ValueError("calls are 1-based")
+            return StepCache("fixed", calls, order=int(name == "taylor"))
+    except ValueError as err:
+        raise ValueError(f"bad cache {spec!r}: {err}") from err
+    raise ValueError(f"unknown cache {spec!r}; expected {', '.join(CACHE_SPECS)}")
 
 
 @dataclass(frozen=True)
@@ -43,9 +64,8 @@ class EvalOptions:
     device: str = "auto"
 
     def __post_init__(self) -> None:
-        unknown = [c for c in self.caches if c not in CACHES]
-        if unknown:
-            raise ValueError(f"unknown cache mode {', '.join(unknown)}; expected {', '.join(CACHES)}")
+        for c in self.caches:
+            make_cache(c)
         if self.every < 1:
             raise ValueError(f"every must be >= 1, got {self.every}")
 
@@ -100,7 +120,7 @@ def evaluate(run_path: Path | str, dataset: Path | str, episodes: Sequence[int] 
                            "action_names": names, "results": {}}
     done = 0
     for mode in opts.caches:
-        cache = CACHES[mode]()
+        cache = make_cache(mode)
         preds: list[F32] = []
         fut_err: dict[str, list[float]] = {"image": [], "tactile": [], "state": []}
         for b0 in range(0, len(picks), opts.batch):
@@ -122,7 +142,7 @@ def evaluate(run_path: Path | str, dataset: Path | str, episodes: Sequence[int] 
         res = action_errors(pred, true, mask, names)
         res["action_mse_by_phase"] = _by_phase(pred, true, mask, phases)
         res["future_latent_mse"] = {k: float(np.mean(v)) for k, v in fut_err.items() if v}
-        res["latency_ms"] = _latency(model, ds, picks[: opts.latency_samples], opts.sample, CACHES[mode](), device)
+        res["latency_ms"] = _latency(model, ds, picks[: opts.latency_samples], opts.sample, make_cache(mode), device)
         res["block_runs_per_chunk"] = cache.block_runs
         res["denoiser_calls_per_chunk"] = cache.calls
         out["results"][mode] = res
@@ -130,8 +150,15 @@ def evaluate(run_path: Path | str, dataset: Path | str, episodes: Sequence[int] 
 
 
 def action_errors(pred: F32, true: F32, mask: npt.NDArray[np.floating[Any]], names: Sequence[str]) -> dict[str, Any]:
-    """MSE of (n, H, A) chunks in the dataset's units, padding (mask 0) excluded."""
+    """MSE of (n, H, A) chunks in the dataset's units, padding (mask 0) excluded. The rotation dimensions
+    (ee_rx, ee_ry, ee_rz) are the components of the rotation error R_true^-1 R_pred as a rotation vector, so a
+    prediction equal as a rotation but written with the other sign near pi counts as exact."""
     err = (pred.astype(np.float64) - true.astype(np.float64)) ** 2
+    if (at := rotation_start(names)) is not None:
+        from scipy.spatial.transform import Rotation
+
+        rp, rt = (Rotation.from_rotvec(a[..., at:at + 3].reshape(-1, 3).astype(np.float64)) for a in (pred, true))
+        err[..., at:at + 3] = ((rt.inv() * rp).as_rotvec() ** 2).reshape(err[..., at:at + 3].shape)
     w = mask[..., None].astype(np.float64)
     per_dim = (err * w).sum(axis=(0, 1)) / max(1.0, float(w.sum()))
     return {"action_mse": float(per_dim.mean()),

@@ -19,7 +19,7 @@ from torch.utils.data import default_collate
 from tactool.errors import TactoolError
 from tactool.model import checkpoint as ck
 from tactool.model.data import WamDataset
-from tactool.model.evaluate import CACHES, action_errors, load_eval_data, predict_batch
+from tactool.model.evaluate import action_errors, load_eval_data, make_cache, predict_batch
 from tactool.model.sample import SampleOptions
 from tactool.model.train import resolve_device
 
@@ -35,8 +35,10 @@ def infer_episode(run_path: Path | str, dataset: Path | str, episode: int, out: 
 
     from tactool.viz.content import encode
 
-    if cache not in CACHES:
-        raise TactoolError(f"unknown cache mode {cache!r}; expected {', '.join(CACHES)}")
+    try:
+        mode = make_cache(cache)
+    except ValueError as err:
+        raise TactoolError(str(err)) from err
     run = ck.open_run(run_path)
     dev = resolve_device(device)
     data = load_eval_data(run, Path(dataset), [episode], dev)
@@ -56,7 +58,6 @@ def infer_episode(run_path: Path | str, dataset: Path | str, episode: int, out: 
     if decoder is not None and run.model_config.tactile:
         rows["future_tactile_left_jpeg"], rows["future_tactile_right_jpeg"] = [], []
     norm = data.norm
-    mode = CACHES[cache]()
     all_pred, all_true, all_mask = [], [], []
     for b0 in range(0, len(picks), batch):
         idx = picks[b0:b0 + batch]

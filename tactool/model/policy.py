@@ -135,7 +135,7 @@ class TactilePolicy:
         opts = self.options if seed is None else SampleOptions(**{**self.options.__dict__, "seed": seed})
         y = sample(self.model, ctx, opts, self.cache)
         action = norm.unaction(y.action[0].cpu().numpy())
-        fut_state = (y.state[0].cpu().numpy() * norm.state_std + norm.state_mean).astype(np.float32)
+        fut_state = norm.unstate(y.state[0].cpu().numpy())
         img = y.image[0].cpu().numpy()
         tac = y.tactile[0].cpu().numpy() if y.tactile is not None else None
         pred = Prediction(action, img, tac, fut_state, float(g), float(rho))

@@ -2,13 +2,18 @@
 
 The cache (the paper's appendix, after DreamZero / TeaCache) reuses the DiT blocks' residual: at a full
 step the blocks run and `out - in` is kept; at a cached step the blocks are skipped and that residual is
-added to the fresh embedding. Embeddings and the final layer run at every step, as in the authors' code.
+added to the fresh embedding. Embeddings and the final layer run at every step, as in the authors' code,
+except the context tokens (frames, state, task text), which do not depend on the noise and are embedded
+once per sample, cached or not.
 Steps index denoiser calls (Heun makes two per step but the last). Three modes:
 
   fixed     full at the listed calls (the paper: 1 and 3, 1-based), cached elsewhere;
   mask      any explicit list of booleans, one per call (True = full);
   adaptive  full when the accumulated relative L1 change of the first block's modulated input since the
             last full call reaches `threshold` (TeaCache-like); threshold 0 recomputes every call.
+
+`order` 0 reuses the last residual as it is (the paper); 1 extrapolates it linearly in c_noise from the last
+two full calls (first-order, as TaylorSeer does), which keeps late cached calls closer to a full forward.
 
 The cache is reset for every sample.
 """
@@ -24,7 +29,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from tactool.model.diffusion import EDMDenoiser, _bcast, precond
-from tactool.model.dit import Block, Context, Targets, WamDiT
+from tactool.model.dit import Block, Context, ContextTokens, Targets, WamDiT
 
 SAMPLERS = ("euler", "heun")
 PAPER_SCHEDULE = (1, 3)  # full forward at denoiser calls 1 and 3, cached at the others
@@ -61,10 +66,13 @@ class StepCache:
     full: Sequence[int] = PAPER_SCHEDULE
     mask: Sequence[bool] = ()
     threshold: float = 0.1
+    order: int = 0  # 0: reuse the residual; 1: extrapolate it from the last two full calls
     calls: int = 0
     block_runs: int = 0  # calls that ran the blocks
     computed: list[int] = field(default_factory=list)  # 1-based calls that ran the blocks
     _residual: Tensor | None = None
+    _slope: Tensor | None = None  # d residual / d c_noise between the last two full calls
+    _at: float = 0.0  # c_noise of the last full call
     _prev_mod: Tensor | None = None
     _acc: float = 0.0
 
@@ -73,6 +81,8 @@ class StepCache:
             raise ValueError(f"cache mode must be none, fixed, mask or adaptive, got {self.mode!r}")
         if self.threshold < 0:
             raise ValueError(f"threshold must be >= 0, got {self.threshold}")
+        if self.order not in (0, 1):
+            raise ValueError(f"order must be 0 or 1, got {self.order}")
 
     @classmethod
     def paper(cls) -> StepCache:
@@ -81,7 +91,7 @@ class StepCache:
     def reset(self) -> None:
         self.calls = self.block_runs = 0
         self.computed = []
-        self._residual = self._prev_mod = None
+        self._residual = self._prev_mod = self._slope = None
         self._acc = 0.0
 
     def _decide(self, mod: Tensor) -> bool:
@@ -99,14 +109,19 @@ class StepCache:
         self._acc += rel
         return self._acc >= self.threshold
 
-    def forward(self, net: WamDiT, y: Targets, c_noise: Tensor, ctx: Context) -> Targets:
-        """F_theta through the cache."""
+    def forward(self, net: WamDiT, y: Targets, c_noise: Tensor, ctx: Context,
+                pre: ContextTokens | None = None) -> Targets:
+        """F_theta through the cache. `pre`: the sample's context tokens (net.embed_context), computed once."""
         self.calls += 1
-        x, cond, text = net.embed(y, c_noise, ctx)
+        x, cond, text = net.embed(y, c_noise, ctx, pre)
         mod = _modulated_input(net, x, cond) if self.mode == "adaptive" else x
+        u = float(c_noise.flatten()[0])  # one noise level per batch in sampling
         if self._decide(mod):
             out = net.run_blocks(x, cond, text, ctx.gate)
-            self._residual = out - x
+            residual = out - x
+            if self.order == 1 and self._residual is not None and u != self._at:
+                self._slope = (residual - self._residual) / (u - self._at)
+            self._residual, self._at = residual, u
             self.block_runs += 1
             self.computed.append(self.calls)
             self._acc = 0.0
@@ -114,6 +129,8 @@ class StepCache:
         else:
             assert self._residual is not None
             out = x + self._residual
+            if self._slope is not None:
+                out = out + self._slope * (u - self._at)
             if self.mode != "adaptive":
                 self._prev_mod = mod
         return net.head(out, cond, y.action.shape[1])
@@ -135,12 +152,13 @@ def karras_sigmas(opts: SampleOptions, device: torch.device | str = "cpu") -> Te
     return torch.cat([s, torch.zeros(1, dtype=torch.float64)]).to(device)
 
 
-def _denoise(model: EDMDenoiser, y: Targets, sigma: float, ctx: Context, cache: StepCache) -> Targets:
+def _denoise(model: EDMDenoiser, y: Targets, sigma: float, ctx: Context, cache: StepCache,
+             pre: ContextTokens) -> Targets:
     b = y.action.shape[0]
     dev = y.action.device
     sig = torch.full((b,), sigma, device=dev, dtype=torch.float32)
     pc = precond(sig, model.cfg.sigma_data)
-    f = cache.forward(model.net, y.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx)
+    f = cache.forward(model.net, y.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx, pre)
     return y.zip(f, lambda a, o: _bcast(pc.c_skip, a) * a + _bcast(pc.c_out, o) * o)
 
 
@@ -178,13 +196,14 @@ def sample(model: EDMDenoiser, ctx: Context, opts: SampleOptions = SampleOptions
     if noise is None:
         noise = noise_like(model, b, torch.Generator().manual_seed(opts.seed), dev)
     sig = karras_sigmas(opts).tolist()
+    pre = model.net.embed_context(ctx)  # the same at every noise level
     y = noise.map(lambda t: t * sig[0])
     for i in range(opts.steps):
         s, s_next = sig[i], sig[i + 1]
-        d = _slope(y, _denoise(model, y, s, ctx, cache), s)
+        d = _slope(y, _denoise(model, y, s, ctx, cache, pre), s)
         y_next = y.zip(d, _euler(s_next - s))
         if opts.sampler == "heun" and s_next > 0:
-            d2 = _slope(y_next, _denoise(model, y_next, s_next, ctx, cache), s_next)
+            d2 = _slope(y_next, _denoise(model, y_next, s_next, ctx, cache, pre), s_next)
             y_next = y.zip(d.zip(d2, lambda a, o: 0.5 * (a + o)), _euler(s_next - s))
         y = y_next
     return y
