@@ -11,7 +11,7 @@ venv: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev,text]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,text,scale]"
 	touch $(STAMP)
 
 demo: venv
@@ -45,6 +45,7 @@ bench: venv
 	$(BIN)/python benchmarks/attention.py --backward
 	$(BIN)/python benchmarks/dataloader.py
 	$(BIN)/python benchmarks/cache.py
+	$(BIN)/python benchmarks/parallel.py
 
 clean:
 	rm -rf tactool-demo .pytest_cache .mypy_cache .ruff_cache

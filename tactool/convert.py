@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import shutil
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
-from tactool.dataset.writer import DatasetWriter, WriterOptions
+from tactool.dataset.writer import DatasetWriter, ShardWriter, WriterOptions
 from tactool.errors import Interrupted, TactoolError
 from tactool.ingest import ActionMode, build_episode, iter_frames
 from tactool.sources.base import LogSource
@@ -31,6 +31,7 @@ class ConvertOptions:
     resume: bool = False  # reuse the finished episodes an interrupted run left
     append: bool = False  # add the logs to the dataset at `out` (logs already in it are skipped)
     salvage: bool = False  # convert the complete part of truncated MCAP files and ROS1 bags
+    workers: int = 1  # processes converting logs at once (tactool/scale/pool.py); the result is the same
 
 
 @dataclass
@@ -115,10 +116,61 @@ def _hint(path: Path, msg: str, salvage: bool) -> str:
     return f"{msg} (--salvage converts its complete part)" if damaged else msg
 
 
-def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progress | None = None) -> ConvertResult:
+def convert_log(shards: ShardWriter, path: Path, opts: ConvertOptions, mapping_file: Any,
+                digest: tuple[int, str] | None, workdir: Path, started: Callable[[int], None] | None = None,
+                on_frame: Callable[[int], None] | None = None) -> tuple[Path, dict[str, Any], int]:
+    """One log -> one finished shard in the staging folder: (shard, its shard.json, frames). Raises for a bad
+    log. `workdir` holds a salvaged copy for the time of the conversion; `started(frames)` is called once
+    the grid is known. The same code runs in this process and in the workers of `--workers`."""
     from tactool import mapping as mapping_mod
-    from tactool.dataset.writer import sha256_of
     from tactool.sources import open_log
+
+    with _readable(path, opts.salvage, workdir) as (readable, cut), open_log(readable) as src:
+        mp = mapping_mod.resolve(src.topics(), path, mapping_file)
+        task = opts.task or mp.task or log_task(src) or DEFAULT_TASK
+        ep = build_episode(src, mp.to_dict(), task, opts.sync, opts.action_mode)
+        notes = ep.meta.setdefault("notes", [])
+        for k, v in _episode_meta(src).items():
+            if k == "notes" and v:
+                notes.append(str(v))
+            elif k != "notes":
+                ep.meta[k] = v
+        if cut is not None:
+            ep = replace(ep, source_path=path)  # the episode comes from the log, not the copy
+            ep.meta["salvaged"] = cut
+            notes.append(f"salvaged: {cut['reason']}")
+        if started is not None:
+            started(ep.length)
+        shard, meta = shards.write_shard(ep, iter_frames(src, ep), on_frame, digest)
+    return shard, meta, ep.length
+
+
+def rejection(path: Path, err: Exception, salvage: bool) -> str:
+    """The one line that reports a rejected log."""
+    if isinstance(err, OSError):
+        return f"{path}: cannot read it: {err}"
+    if isinstance(err, TactoolError):
+        return _hint(path, str(err), salvage)
+    return f"{path}: unexpected {type(err).__name__}: {err} (a tactool bug: please report it)"
+
+
+def take_known(writer: DatasetWriter, res: ConvertResult, path: Path, sha: str) -> bool:
+    """A log already in the dataset appended to (skipped) or finished by an interrupted run (reused)."""
+    if (known := writer.in_base(sha)) is not None:
+        res.skipped.append({"path": str(path), "reason": f"already in {writer.out} as episode {known}"})
+        return True
+    if (rec := writer.reuse(sha, path)) is not None:
+        res.episodes.append(rec)
+        res.frames += int(rec["length"])
+        res.resumed += 1
+        return True
+    return False
+
+
+def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progress | None = None) -> ConvertResult:
+    """Convert `logs` into one dataset at `out`, one episode per log in log order; with `opts.workers` > 1
+    the logs convert in that many processes, with the same result."""
+    from tactool import mapping as mapping_mod
 
     started = time.perf_counter()
     mapping_file = mapping_mod.load_mapping_file(opts.mapping_file) if opts.mapping_file else None
@@ -126,47 +178,12 @@ def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progres
                            append=opts.append)
     res = ConvertResult(None, [], [], 0.0, 0.0, 0)
     try:
-        for i, path in enumerate(logs):
-            try:
-                digest = None
-                if opts.resume or opts.append:  # hash first: the log may be done already
-                    digest = sha256_of(path)
-                    if (known := writer.in_base(digest[1])) is not None:
-                        res.skipped.append({"path": str(path), "reason": f"already in {out} as episode {known}"})
-                        continue
-                    if (rec := writer.reuse(digest[1], path)) is not None:
-                        res.episodes.append(rec)
-                        res.frames += int(rec["length"])
-                        res.resumed += 1
-                        continue
-                with _readable(path, opts.salvage, writer.stage.root / "salvage") as (readable, cut), \
-                        open_log(readable) as src:
-                    mp = mapping_mod.resolve(src.topics(), path, mapping_file)
-                    task = opts.task or mp.task or log_task(src) or DEFAULT_TASK
-                    ep = build_episode(src, mp.to_dict(), task, opts.sync, opts.action_mode)
-                    notes = ep.meta.setdefault("notes", [])
-                    for k, v in _episode_meta(src).items():
-                        if k == "notes" and v:
-                            notes.append(str(v))
-                        elif k != "notes":
-                            ep.meta[k] = v
-                    if cut is not None:
-                        ep = replace(ep, source_path=path)  # the episode comes from the log, not the copy
-                        ep.meta["salvaged"] = cut
-                        notes.append(f"salvaged: {cut['reason']}")
-                    if progress is not None:
-                        progress.log_started(path, i, len(logs), ep.length)
-                    rec = writer.write_episode(ep, iter_frames(src, ep),
-                                               None if progress is None else progress.frame_done, digest)
-                res.episodes.append(rec)
-                res.frames += ep.length
-                if progress is not None:
-                    progress.log_finished(path, None)
-            except OSError as err:
-                _reject(res, progress, path, f"{path}: cannot read it: {err}")
-            except (TactoolError, Exception) as err:  # one bad log must not stop a night's conversion
-                _reject(res, progress, path, _hint(path, str(err), opts.salvage) if isinstance(err, TactoolError) else (
-                    f"{path}: unexpected {type(err).__name__}: {err} (a tactool bug: please report it)"))
+        if opts.workers > 1 and len(logs) > 1:
+            from tactool.scale.pool import convert_in_pool
+
+            res.gate_seconds = convert_in_pool(logs, opts, writer, res, progress)
+        else:
+            _convert_here(logs, opts, writer, res, mapping_file, progress)
         if res.episodes:
             res.out = writer.close(res.rejected)
         else:
@@ -180,12 +197,40 @@ def convert(logs: list[Path], out: Path, opts: ConvertOptions, progress: Progres
         writer.abort()
         raise
     res.seconds = time.perf_counter() - started
-    res.gate_seconds = writer.gate_seconds
+    res.gate_seconds += writer.gate_seconds
     res.merge_seconds = writer.merge_seconds
     return res
 
 
-def _reject(res: ConvertResult, progress: Progress | None, path: Path, msg: str) -> None:
+def _convert_here(logs: list[Path], opts: ConvertOptions, writer: DatasetWriter, res: ConvertResult,
+                  mapping_file: Any, progress: Progress | None) -> None:
+    """The logs one after the other, in this process."""
+    from tactool.dataset.writer import sha256_of
+
+    for i, path in enumerate(logs):
+        try:
+            digest = None
+            if opts.resume or opts.append:  # hash first: the log may be done already
+                digest = sha256_of(path)
+                if take_known(writer, res, path, digest[1]):
+                    continue
+
+            def _started(n: int, path: Path = path, i: int = i) -> None:
+                if progress is not None:
+                    progress.log_started(path, i, len(logs), n)
+
+            shard, meta, n = convert_log(writer, path, opts, mapping_file, digest, writer.stage.root / "salvage",
+                                         _started, None if progress is None else progress.frame_done)
+            res.episodes.append(writer.add(shard, meta, path))
+            res.frames += n
+            if progress is not None:
+                progress.log_finished(path, None)
+        except Exception as err:  # one bad log must not stop a night's conversion
+            reject(res, progress, path, rejection(path, err, opts.salvage))
+
+
+def reject(res: ConvertResult, progress: Progress | None, path: Path, msg: str) -> None:
+    """Record a rejected log (in log order) and report it."""
     res.rejected.append({"path": str(path), "error": msg})
     if progress is not None:
         progress.log_finished(path, msg)

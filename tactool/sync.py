@@ -59,7 +59,7 @@ def make_grid(starts_ns: list[int], ends_ns: list[int], settings: SyncSettings) 
     end = min(ends_ns)
     if end < start:
         return np.zeros(0, dtype=np.int64)
-    n = int((end - start) * settings.fps // NS) + 1
+    n = ((end - start + 1) * settings.fps - 1) // NS + 1  # grid instants floor(i * NS / fps) <= end
     return start + (np.arange(n, dtype=np.int64) * NS) // settings.fps
 
 

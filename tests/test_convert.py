@@ -202,3 +202,13 @@ def test_proprioception_only_log(tmp_path: Path) -> None:
     np.testing.assert_allclose(st[:, :7], q_ref, atol=1e-5)
     np.testing.assert_allclose(st[0, 8:11], panda_fk(q_ref[0])[:3, 3], atol=1e-5)  # pose by forward kinematics
     assert "end-effector pose from Panda forward kinematics" in meta["notes"]
+
+
+def test_index_stats_describe_the_dataset(small_dataset: Path) -> None:
+    """Episodes are written as one-episode shards; the merged stats of the index columns must be the
+    dataset's, not the shards' (episode 0, rows from 0)."""
+    stats = json.loads((small_dataset / "meta" / "stats.json").read_text())
+    info = json.loads((small_dataset / "meta" / "info.json").read_text())
+    assert stats["episode_index"]["max"] == [info["total_episodes"] - 1]
+    assert stats["index"]["max"] == [info["total_frames"] - 1]
+    assert stats["index"]["count"] == [info["total_frames"]]

@@ -156,7 +156,7 @@ def test_append_equals_one_run(logs: list[Path], reference: tuple[Path, float], 
     assert [s["path"] for s in res.skipped] == [str(logs[0])] and "episode 0" in res.skipped[0]["reason"]
     assert len(res.episodes) == 1 and res.episodes[0]["episode_index"] == 2
     manifest = json.loads((out / "meta/tactool/manifest.json").read_text())
-    assert manifest["history"][-1]["op"] == "append" and manifest["history"][-1]["episodes"] == [2, 3]
+    assert manifest["history"][-1]["command"] == "convert --append" and manifest["history"][-1]["episodes"] == [2, 3]
     assert_same_dataset(out, ref)
 
 

@@ -24,6 +24,11 @@ def test_grid_spans_common_interval() -> None:
     assert g[-1] <= 2 * NS and 2 * NS - g[-1] < NS / 30
     assert np.all(np.diff(g) > 0)
     assert len(make_grid([5], [4], SyncSettings())) == 0
+    # streams stamped on the grid's own (floored) instants keep their last frame
+    for n in (2, 4, 117):
+        last = (n - 1) * NS // 30
+        assert len(make_grid([0], [last], SyncSettings())) == n
+        assert len(make_grid([0], [last - 1], SyncSettings())) == n - 1
 
 
 def test_nearest_counts_drops_duplicates_and_gaps() -> None:

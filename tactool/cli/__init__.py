@@ -12,15 +12,18 @@ import traceback
 import typer
 
 from tactool.cli import convert as convert_cmd
+from tactool.cli import curate as curate_cmd
 from tactool.cli import demo as demo_cmd
 from tactool.cli import evaluate as eval_cmd
 from tactool.cli import experiment as experiment_cmd
+from tactool.cli import export as export_cmd
 from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
 from tactool.cli import latent as latent_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
 from tactool.cli import train as train_cmd
+from tactool.cli import validate as validate_cmd
 from tactool.cli import view as view_cmd
 
 app = typer.Typer(
@@ -34,9 +37,11 @@ app = typer.Typer(
 )
 app.command("synth")(synth_cmd.synth)
 app.command("convert")(convert_cmd.convert)
+app.add_typer(convert_cmd.cluster_app, name="cluster")
 app.command("inspect")(inspect_cmd.inspect)
 app.add_typer(gate_cmd.app, name="gate")
 app.command("stats")(stats_cmd.stats)
+app.add_typer(curate_cmd.app, name="curate")
 app.command("view")(view_cmd.view)
 app.add_typer(latent_cmd.app, name="latent")
 app.command("tsne")(latent_cmd.tsne)
@@ -44,7 +49,9 @@ app.command("train")(train_cmd.train)
 app.command("infer")(eval_cmd.infer)
 app.command("eval")(eval_cmd.evaluate)
 app.add_typer(experiment_cmd.app, name="experiment")
+app.add_typer(export_cmd.app, name="export")
 app.command("demo")(demo_cmd.demo)
+app.command("validate")(validate_cmd.validate)
 
 
 @app.callback()

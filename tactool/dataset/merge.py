@@ -134,7 +134,22 @@ def _fold_stats(root: Path, parts: list[Path]) -> None:
             raise DatasetError(f"{part}: no meta/stats.json")
         agg = stats if agg is None else aggregate_stats([agg, stats])
     if agg is not None:
-        write_stats(agg, root)
+        write_stats(_index_stats(root, agg), root)
+
+
+def _index_stats(root: Path, stats: dict[str, Any]) -> dict[str, Any]:
+    """A shard numbers its one episode 0 and its rows from 0, so folded stats of episode_index, index and
+    task_index describe the shards, not the dataset: recompute them from the merged rows."""
+    from lerobot.datasets.compute_stats import get_feature_stats
+
+    from tactool.dataset.reader import read_columns
+
+    keys = [k for k in ("episode_index", "index", "task_index") if k in stats]
+    if keys:
+        cols = read_columns(root, keys)
+        for k in keys:
+            stats[k] = get_feature_stats(cols[k].reshape(-1, 1).astype(np.float64), axis=0, keepdims=False)
+    return stats
 
 
 def _write_phases(root: Path, params: PhaseParams) -> None:

@@ -75,6 +75,19 @@ class Staging:
         self.shards.mkdir(parents=True, exist_ok=True)
         (self.root / "job.json").write_text(json.dumps(job, indent=1, sort_keys=True) + "\n")
 
+    @classmethod
+    def attach(cls, out: Path) -> Staging:
+        """The staging folder of `out` that another process set up (and recovered), for a worker process
+        that only writes shards into it (`convert --workers`)."""
+        stage = cls.__new__(cls)
+        stage.out = out
+        stage.root = staging_dir(out)
+        stage.shards = stage.root / "shards"
+        stage.final = stage.root / "final"
+        if not stage.shards.is_dir():
+            raise DatasetError(f"{stage.root}: no staging folder to write shards into")
+        return stage
+
     def _recover(self, job: dict[str, Any], *, resume: bool, overwrite: bool) -> None:
         root = self.root
         if not root.exists() or cleanup_published(self.out):
@@ -135,7 +148,12 @@ class Staging:
         if dst.exists():
             shutil.rmtree(tmp)
         else:
-            tmp.rename(dst)
+            try:
+                tmp.rename(dst)
+            except OSError:
+                if not (dst / SHARD_META).is_file():
+                    raise
+                shutil.rmtree(tmp)  # a worker process kept the same log's shard a moment ago
         failpoint("shard-kept")
         return dst
 

@@ -56,6 +56,7 @@ class WriterOptions:
     phases: PhaseParams = field(default_factory=PhaseParams)
     overwrite: bool = False
     encoder_threads: int | None = None  # threads per video encoder (None: the cores shared among the videos)
+    cores: int | None = None  # cores this writer may use (None: all this process may run on); parallel runs split them
 
 
 def sha256_of(path: Path) -> tuple[int, str]:
@@ -95,105 +96,61 @@ def write_json(path: Path, obj: Any) -> None:
     tmp.replace(path)
 
 
-class DatasetWriter:
-    """Write episodes one by one into shards; `close()` merges and publishes them, `abort()` drops the
-    unfinished part and keeps finished episodes for --resume.
+def available_cores() -> int:
+    """Cores this process may run on (a Slurm or container allocation, not the whole machine)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
-    `job` holds the conversion's settings beyond the writer's own (mapping, task); a resume must match it.
-    With `append`, an existing dataset at `out` is the base the new episodes follow.
-    """
 
-    def __init__(self, out: Path, options: WriterOptions, sync: SyncSettings, action_mode: str, *,
-                 job: dict[str, Any] | None = None, resume: bool = False, append: bool = False) -> None:
+def encoder_config(opts: WriterOptions) -> Any:
+    """lerobot's RGB encoder settings with the chosen codec; a bad codec fails here, before any log."""
+    from lerobot.configs.video import RGBEncoderConfig, rgb_encoder_defaults
+
+    enc = rgb_encoder_defaults()
+    try:
+        return RGBEncoderConfig(vcodec=opts.vcodec, pix_fmt=enc.pix_fmt, g=enc.g,
+                                crf=enc.crf if opts.crf is None else opts.crf,
+                                preset=enc.preset if opts.vcodec == enc.vcodec else None)
+    except ValueError as err:
+        raise DatasetError(f"--vcodec {opts.vcodec}: {err}") from err
+
+
+def writer_settings(opts: WriterOptions, sync: SyncSettings, action_mode: str) -> dict[str, Any]:
+    """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
+    return jsonable({
+        "gate": opts.gate.to_dict(), "gate_resize": opts.gate_resize,
+        "tactile_storage": opts.tactile_storage, "vcodec": opts.vcodec, "crf": opts.crf,
+        "phases": opts.phases.to_dict(), "sync": sync.to_dict(), "action_mode": action_mode,
+    })
+
+
+class ShardWriter:
+    """Write episodes into finished single-episode shards of a staging folder, with no place in a dataset
+    yet. DatasetWriter adds that bookkeeping; the worker processes of `convert --workers` use this alone,
+    each on the staging folder their parent owns (Staging.attach)."""
+
+    def __init__(self, out: Path, stage: Staging, options: WriterOptions, sync: SyncSettings, action_mode: str,
+                 *, rgb: Any = None) -> None:
         self.out = out
+        self.stage = stage
         self.opts = options
         self.sync = sync
         self.action_mode = action_mode
-        self.base: Path | None = None
-        self.base_manifest: dict[str, Any] = {}
-        self._rgb = self._encoder_config()  # a bad codec fails before anything is written
-        finished_earlier = cleanup_published(out)
-        if append and out.exists() and not (staging_dir(out) / "READY").exists():
-            self.base = out
-            self.base_manifest = merge.read_manifest(out)
-            merge.check_compatible(out, self.base_manifest, self.settings())
-        elif out.exists() and not (options.overwrite or append):
-            why = "the conversion finished, nothing to resume" if resume or finished_earlier else "it is a dataset"
-            raise DatasetError(f"{out} already exists ({why}): use --overwrite to replace it, or --append to add "
-                               "logs to it")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        self.stage = Staging(out, {**self.settings(), **(job or {}), "append": append,
-                                   "overwrite": options.overwrite}, resume=resume, overwrite=options.overwrite)
-        self.staged = self.stage.staged()
-        base_info = merge.read_info(self.base) if self.base is not None else None
-        self.features: dict[str, Any] | None = merge.comparable(base_info["features"]) if base_info else None
-        self.base_episodes = int(base_info["total_episodes"]) if base_info else 0
-        self.order: list[Path] = []  # shards in episode order
-        self.sources: list[dict[str, Any]] = []
-        self.records: list[dict[str, Any]] = []
+        self._rgb = encoder_config(options) if rgb is None else rgb
+        self.features: dict[str, Any] | None = None  # an episode whose features differ is refused
+        self.staged: dict[str, dict[str, Any]] = {}  # sha256 -> shard.json of the finished shards
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
         self.gate_seconds = 0.0
-        self.merge_seconds = 0.0
-
-    def settings(self) -> dict[str, Any]:
-        """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
-        return jsonable({
-            "gate": self.opts.gate.to_dict(), "gate_resize": self.opts.gate_resize,
-            "tactile_storage": self.opts.tactile_storage, "vcodec": self.opts.vcodec, "crf": self.opts.crf,
-            "phases": self.opts.phases.to_dict(), "sync": self.sync.to_dict(), "action_mode": self.action_mode,
-        })
-
-
-    def in_base(self, sha: str) -> int | None:
-        """Episode index of a log with this hash in the dataset appended to, if it is there."""
-        for s in self.base_manifest.get("sources", []) if self.base is not None else []:
-            if s.get("sha256") == sha:
-                return int(s["episode_index"])
-        return None
-
-    def reuse(self, sha: str, path: Path) -> dict[str, Any] | None:
-        """The record of a finished shard of this log (from an interrupted run), now in episode order."""
-        meta = self.staged.get(sha)
-        if meta is None:
-            return None
-        return self._add(self.stage.shards / sha, meta, path)
-
-    def _add(self, shard: Path, meta: dict[str, Any], path: Path) -> dict[str, Any]:
-        index = self.base_episodes + len(self.order)
-        if self.features is None:
-            self.features = meta["features"]
-        elif meta["features"] != self.features:
-            diff = sorted(k for k in meta["features"].keys() | self.features.keys()
-                          if meta["features"].get(k) != self.features.get(k))
-            raise DatasetError(f"{path}: features differ from the dataset's first episode "
-                               f"({', '.join(diff)}); convert it into a separate dataset")
-        record = {**meta["record"], "episode_index": index,
-                  "source": {**meta["record"]["source"], "path": str(path)}}
-        self.order.append(shard)
-        self.records.append(record)
-        self.sources.append({"path": str(path), "format": meta["record"]["source"]["format"],
-                             "episode_index": index, "mapping": meta["record"]["mapping"],
-                             "size_bytes": meta["size_bytes"], "sha256": meta["sha256"]})
-        return record
-
-    def _encoder_config(self) -> Any:
-        """lerobot's RGB encoder settings with the chosen codec; a bad codec fails here, before any log."""
-        from lerobot.configs.video import RGBEncoderConfig, rgb_encoder_defaults
-
-        enc = rgb_encoder_defaults()
-        try:
-            return RGBEncoderConfig(vcodec=self.opts.vcodec, pix_fmt=enc.pix_fmt, g=enc.g,
-                                    crf=enc.crf if self.opts.crf is None else self.opts.crf,
-                                    preset=enc.preset if self.opts.vcodec == enc.vcodec else None)
-        except ValueError as err:
-            raise DatasetError(f"--vcodec {self.opts.vcodec}: {err}") from err
 
     def _create(self, root: Path, features: dict[str, dict[str, Any]]) -> Any:
         lerobot_compat.quiet_encoders()
         n_videos = sum(1 for f in features.values() if f["dtype"] == "video")
         # All videos encode at once, one encoder each: sharing the cores among them beats every encoder
         # starting a thread per core (measured on 2 cores, 4 videos: 12% less wall time than the codec default).
-        threads = self.opts.encoder_threads or max(1, (os.cpu_count() or 1) // max(1, n_videos))
+        cores = self.opts.cores or available_cores()
+        threads = self.opts.encoder_threads or max(1, cores // max(1, n_videos))
         cls = lerobot_compat.dataset_class()
         return cls.create(
             repo_id=f"local/{self.out.name}", fps=FPS, features=features, root=root,
@@ -202,11 +159,11 @@ class DatasetWriter:
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
         )
 
-    def write_episode(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
-                      on_frame: Callable[[int], None] | None = None,
-                      digest: tuple[int, str] | None = None) -> dict[str, Any]:
-        """Stream one episode into a shard of its own; on any error nothing of it remains.
-        `digest` is the log's (size, sha256) when the caller hashed it already."""
+    def write_shard(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
+                    on_frame: Callable[[int], None] | None = None,
+                    digest: tuple[int, str] | None = None) -> tuple[Path, dict[str, Any]]:
+        """Stream one episode into a shard of its own; on any error nothing of it remains. Returns the
+        shard and its shard.json. `digest` is the log's (size, sha256) when the caller hashed it already."""
         gate_state = GateState(self.opts.gate, self.opts.gate_resize)
         rho = np.zeros(ep.length)
         delta = np.zeros((ep.length, 2))
@@ -257,7 +214,7 @@ class DatasetWriter:
         write_json(tmp / SHARD_META, meta)
         shard = self.stage.keep_shard(tmp, sha)
         self.staged[sha] = meta
-        return self._add(shard, meta, ep.source_path)
+        return shard, meta
 
     def _check_features(self, ep: Episode, fr: dict[str, npt.NDArray[np.uint8]]) -> dict[str, dict[str, Any]]:
         shapes = {r: tuple(int(x) for x in fr[r].shape) for r in IMAGE_ROLES if r in fr}
@@ -299,6 +256,87 @@ class DatasetWriter:
             "seconds": round(seconds, 3),
         }
 
+
+class DatasetWriter(ShardWriter):
+    """Write episodes one by one into shards; `close()` merges and publishes them, `abort()` drops the
+    unfinished part and keeps finished episodes for --resume.
+
+    `job` holds the conversion's settings beyond the writer's own (mapping, task); a resume must match it.
+    With `append`, an existing dataset at `out` is the base the new episodes follow.
+    """
+
+    def __init__(self, out: Path, options: WriterOptions, sync: SyncSettings, action_mode: str, *,
+                 job: dict[str, Any] | None = None, resume: bool = False, append: bool = False) -> None:
+        self.base: Path | None = None
+        self.base_manifest: dict[str, Any] = {}
+        rgb = encoder_config(options)  # a bad codec fails before anything is written
+        settings = writer_settings(options, sync, action_mode)
+        finished_earlier = cleanup_published(out)
+        if append and out.exists() and not (staging_dir(out) / "READY").exists():
+            self.base = out
+            self.base_manifest = merge.read_manifest(out)
+            merge.check_compatible(out, self.base_manifest, settings)
+        elif out.exists() and not (options.overwrite or append):
+            why = "the conversion finished, nothing to resume" if resume or finished_earlier else "it is a dataset"
+            raise DatasetError(f"{out} already exists ({why}): use --overwrite to replace it, or --append to add "
+                               "logs to it")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        stage = Staging(out, {**settings, **(job or {}), "append": append, "overwrite": options.overwrite},
+                        resume=resume, overwrite=options.overwrite)
+        super().__init__(out, stage, options, sync, action_mode, rgb=rgb)
+        self.staged = self.stage.staged()
+        base_info = merge.read_info(self.base) if self.base is not None else None
+        self.features = merge.comparable(base_info["features"]) if base_info else None
+        self.base_episodes = int(base_info["total_episodes"]) if base_info else 0
+        self.order: list[Path] = []  # shards in episode order
+        self.sources: list[dict[str, Any]] = []
+        self.records: list[dict[str, Any]] = []
+        self.merge_seconds = 0.0
+
+    def settings(self) -> dict[str, Any]:
+        """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
+        return writer_settings(self.opts, self.sync, self.action_mode)
+
+    def in_base(self, sha: str) -> int | None:
+        """Episode index of a log with this hash in the dataset appended to, if it is there."""
+        for s in self.base_manifest.get("sources", []) if self.base is not None else []:
+            if s.get("sha256") == sha:
+                return int(s["episode_index"])
+        return None
+
+    def reuse(self, sha: str, path: Path) -> dict[str, Any] | None:
+        """The record of a finished shard of this log (from an interrupted run), now in episode order."""
+        meta = self.staged.get(sha)
+        if meta is None:
+            return None
+        return self.add(self.stage.shards / sha, meta, path)
+
+    def write_episode(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
+                      on_frame: Callable[[int], None] | None = None,
+                      digest: tuple[int, str] | None = None) -> dict[str, Any]:
+        """Write one episode's shard and give it the next place in the dataset; returns its record."""
+        shard, meta = self.write_shard(ep, frames, on_frame, digest)
+        return self.add(shard, meta, ep.source_path)
+
+    def add(self, shard: Path, meta: dict[str, Any], path: Path) -> dict[str, Any]:
+        """Give a finished shard the next place in the dataset (`path`: its log); returns its record."""
+        index = self.base_episodes + len(self.order)
+        if self.features is None:
+            self.features = meta["features"]
+        elif meta["features"] != self.features:
+            diff = sorted(k for k in meta["features"].keys() | self.features.keys()
+                          if meta["features"].get(k) != self.features.get(k))
+            raise DatasetError(f"{path}: features differ from the dataset's first episode "
+                               f"({', '.join(diff)}); convert it into a separate dataset")
+        record = {**meta["record"], "episode_index": index,
+                  "source": {**meta["record"]["source"], "path": str(path)}}
+        self.order.append(shard)
+        self.records.append(record)
+        self.sources.append({"path": str(path), "format": meta["record"]["source"]["format"],
+                             "episode_index": index, "mapping": meta["record"]["mapping"],
+                             "size_bytes": meta["size_bytes"], "sha256": meta["sha256"]})
+        return record
+
     def close(self, rejected: list[dict[str, str]], extra: dict[str, Any] | None = None) -> Path:
         """Merge the shards (after the dataset appended to), write tactool's sidecars and publish."""
         self._pool.shutdown()
@@ -319,7 +357,8 @@ class DatasetWriter:
             old = self.base_manifest
             added = [self.base_episodes, self.base_episodes + len(self.order)]
             history = [*old.get("history", []),
-                       {"op": "append", "utc": now, "tactool_version": tactool.__version__, "episodes": added}]
+                       {"command": "convert --append", "utc": now, "tactool_version": tactool.__version__,
+                        "episodes": added}]
             return {**old, "sources": [*old.get("sources", []), *self.sources],
                     "rejected": [*old.get("rejected", []), *rejected], "history": history, **extra}
         return {

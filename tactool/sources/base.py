@@ -35,7 +35,7 @@ class LogSource(Protocol):
     """One log. Use as a context manager; `messages` may be called more than once (conversion reads twice)."""
 
     path: Path
-    format: str  # "rosbag1" | "rosbag2-sqlite3" | "rosbag2-mcap" | "mcap" | "folder"
+    format: str  # "rosbag1" | "rosbag2-sqlite3" | "rosbag2-mcap" | "mcap" | "folder" | "hdf5"
 
     def __enter__(self) -> LogSource: ...
 

@@ -9,14 +9,15 @@ import yaml
 from tactool.errors import SourceError
 from tactool.sources.base import LogSource
 from tactool.sources.folder import FolderSource, is_folder_log
+from tactool.sources.hdf5 import HDF5_MAGIC, Hdf5Source
 from tactool.sources.mcap import MCAP_MAGIC, McapSource
 from tactool.sources.rosbag import RosbagSource
 
-FORMATS = ("rosbag1", "rosbag2-sqlite3", "rosbag2-mcap", "mcap", "folder")
+FORMATS = ("rosbag1", "rosbag2-sqlite3", "rosbag2-mcap", "mcap", "folder", "hdf5")
 _ROSBAG_MAGIC = b"#ROSBAG V"
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 _STORAGE = {"sqlite3": "rosbag2-sqlite3", "mcap": "rosbag2-mcap"}
-LOG_SUFFIXES = (".bag", ".mcap", ".db3")
+LOG_SUFFIXES = (".bag", ".mcap", ".db3", ".hdf5", ".h5")
 
 
 def _rosbag2_folder(path: Path) -> str:
@@ -59,8 +60,10 @@ def detect_format(path: Path) -> str:
         return "mcap"
     if head.startswith(_SQLITE_MAGIC):
         return "rosbag2-sqlite3"
+    if head.startswith(HDF5_MAGIC):
+        return "hdf5"
     raise SourceError(path, f"unknown log format (starts with {head[:8]!r}); expected a ROS1 bag, ROS2 bag "
-                      "(folder or .db3), MCAP file or a tactool folder")
+                      "(folder or .db3), MCAP file, Dream-Tac HDF5 episode or a tactool folder")
 
 
 def open_log(path: Path) -> LogSource:
@@ -71,6 +74,8 @@ def open_log(path: Path) -> LogSource:
         return McapSource(path)
     if fmt == "folder":
         return FolderSource(path)
+    if fmt == "hdf5":
+        return Hdf5Source(path)
     return RosbagSource(path, fmt)
 
 
