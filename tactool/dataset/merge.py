@@ -144,7 +144,7 @@ def _index_stats(root: Path, stats: dict[str, Any]) -> dict[str, Any]:
 
     from tactool.dataset.reader import read_columns
 
-    keys = [k for k in ("episode_index", "index", "task_index") if k in stats]
+    keys: list[str] = [k for k in ("episode_index", "index", "task_index") if k in stats]
     if keys:
         cols = read_columns(root, keys)
         for k in keys:
