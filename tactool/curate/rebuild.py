@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,6 +68,23 @@ class Result:
     notes: list[str] = field(default_factory=list)
 
 
+@contextmanager
+def _staging(target: Path) -> Iterator[Path]:
+    """A fresh staging folder beside `target`, removed if anything fails before it is published."""
+    staging = target.parent / f".{target.name}.tactool-curate"
+    if staging.exists():
+        shutil.rmtree(staging)  # left by a curation that died: it was never published
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        staging.mkdir()
+        yield staging
+    except BaseException as err:
+        shutil.rmtree(staging, ignore_errors=True)
+        if isinstance(err, OSError):
+            raise DatasetError(f"{target}: cannot write the curated dataset: {err}") from err
+        raise
+
+
 def build(src: Source, out: Path | None, plan: Plan, step: dict[str, Any], *, in_place: bool = False,
           overwrite: bool = False, progress: Progress | None = None) -> Result:
     """Write `plan` applied to `src` to `out` (or in place of `src`, keeping a backup); `step` is the
@@ -74,12 +92,7 @@ def build(src: Source, out: Path | None, plan: Plan, step: dict[str, Any], *, in
     say = progress or (lambda _msg: None)
     target = _check_target(src.root, out, in_place, overwrite)
     spans = _spans(src, plan)
-    staging = target.parent / f".{target.name}.tactool-curate"
-    if staging.exists():
-        shutil.rmtree(staging)  # left by a curation that died: it was never published
-    target.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        staging.mkdir()
+    with _staging(target) as staging:
         _copy_tree(src.root, staging, _rewritten(src.root))
         tasks, task_of = _tasks(src, spans, plan)
         say("data")
@@ -97,11 +110,6 @@ def build(src: Source, out: Path | None, plan: Plan, step: dict[str, Any], *, in
         notes = sidecars.write(src, staging, spans, {s.new: tasks[task_of[s.new]] for s in spans}, plan.records,
                                scan.rho, step)
         backup = _publish(staging, target, in_place)
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the curated dataset: {err}") from err
-        raise
     return Result(target, backup, len(spans), sum(s.n for s in spans), [s.source for s in spans], vids, splits,
                   notes)
 
@@ -502,26 +510,16 @@ def relabel(src: Source, out: Path | None, step: dict[str, Any], *, records: dic
     records = records or {}
     for e in records:
         src.meta_of(e, "setting its labels")
-    staging = target.parent / f".{target.name}.tactool-curate"
-    if staging.exists():
-        shutil.rmtree(staging)
-    target.parent.mkdir(parents=True, exist_ok=True)
     skip = {INFO, MANIFEST} | {EPISODE_META.format(index=e) for e in records}
     enc = {k: encode_split(v) for k, v in splits.items() if v} if splits is not None else \
         dict(src.info.get("splits") or {})
-    try:
-        staging.mkdir()
+    with _staging(target) as staging:
         _copy_tree(src.root, staging, skip)
         _write_json(staging / INFO, {**src.info, "splits": enc})
         for e, fields in records.items():
             write_json(staging / EPISODE_META.format(index=e), {**copy.deepcopy(src.meta[e]), **fields})
         write_json(staging / MANIFEST, appended(src.manifest, step))
         backup = _publish(staging, target, in_place)
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the curated dataset: {err}") from err
-        raise
     videos = sorted((target / "videos").rglob("*.mp4")) if (target / "videos").is_dir() else []
     backed = backup if backup is not None else src.root
     linked = sum(1 for v in videos if (backed / v.relative_to(target)).is_file()

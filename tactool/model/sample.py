@@ -115,7 +115,7 @@ class StepCache:
         self.calls += 1
         x, cond, text = net.embed(y, c_noise, ctx, pre)
         mod = _modulated_input(net, x, cond) if self.mode == "adaptive" else x
-        u = float(c_noise.flatten()[0])  # one noise level per batch in sampling
+        u = float(c_noise.flatten()[0]) if self.order == 1 else 0.0  # one level per batch; a sync on CUDA
         if self._decide(mod):
             out = net.run_blocks(x, cond, text, ctx.gate)
             residual = out - x
