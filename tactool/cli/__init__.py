@@ -20,6 +20,7 @@ from tactool.cli import export as export_cmd
 from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
 from tactool.cli import latent as latent_cmd
+from tactool.cli import record as record_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
 from tactool.cli import train as train_cmd
@@ -36,6 +37,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.command("synth")(synth_cmd.synth)
+app.command("record")(record_cmd.record)
 app.command("convert")(convert_cmd.convert)
 app.add_typer(convert_cmd.cluster_app, name="cluster")
 app.command("inspect")(inspect_cmd.inspect)

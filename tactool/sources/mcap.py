@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.reader import NonSeekingReader, SeekingReader
-from mcap.records import Channel, MessageIndex, Schema
+from mcap.records import Channel, MessageIndex, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
@@ -30,6 +30,7 @@ from tactool.sources.typestore import store_from_schema
 from tactool.sources.util import describe as _describe
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+EPISODE_METADATA = "tactool.episode"
 _MAX_RECORD = 4 * 2**30
 
 Decoder = Callable[[bytes], Any]
@@ -57,6 +58,7 @@ class _Layout:
     stats: dict[int, _Stats] = field(default_factory=dict)  # by channel id
     counts_known: bool = True  # advertised counts exist (statistics or indexes or a full scan)
     in_order: bool = True  # stream order is log-time order (matters only when not indexed)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)  # metadata records by name
 
 
 def _usable_summary(summary: Summary | None) -> bool:
@@ -110,6 +112,10 @@ def read_layout(path: Path, stream: IO[bytes]) -> _Layout:
                 lay.stats.setdefault(cid, _Stats()).count = n
         lay.counts_known = idx is not None or st is not None
         if lay.counts_known:
+            if summary.metadata_indexes:
+                stream.seek(0)
+                lay.metadata = {m.name: dict(m.metadata)
+                                for m in SeekingReader(stream, record_size_limit=limit).iter_metadata()}
             return lay
     # One pass without decoding; also tells whether the stream is in log-time order.
     stream.seek(0)
@@ -120,6 +126,8 @@ def read_layout(path: Path, stream: IO[bytes]) -> _Layout:
             lay.schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             lay.channels[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            lay.metadata[rec.name] = dict(rec.metadata)
         elif isinstance(rec, McapMessage):
             if rec.channel_id not in lay.channels:
                 raise ValueError(f"message on channel {rec.channel_id} that was never announced")
@@ -198,6 +206,16 @@ class McapSource:
             if not self._layout.indexed:
                 self.notes.append("no usable summary/index: read as a stream")
         return self._layout
+
+    @property
+    def episode(self) -> dict[str, Any]:
+        """operator / success / notes from the "tactool.episode" metadata record that `tactool record`
+        writes (as the folder format's episode.json); {} for other files."""
+        meta = self._read_layout().metadata.get(EPISODE_METADATA, {})
+        out: dict[str, Any] = {k: meta[k] for k in ("operator", "notes") if meta.get(k)}
+        if meta.get("success") in ("true", "false"):
+            out["success"] = meta["success"] == "true"
+        return out
 
     def topics(self) -> list[TopicInfo]:
         lay = self._read_layout()

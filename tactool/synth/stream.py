@@ -95,28 +95,35 @@ F_T_EE = _F_T_EE.flatten(order="F")
 
 def records(script: Script, scale: float, compressed: bool, drop_rate: float) -> Iterator[Record]:
     """All messages of an episode, in log-time order."""
+    yield Record(TOPIC_TASK, "task", script.start_ns, script.start_ns, 0, "", script.spec.text)
+    yield from heapq.merge(*device_streams(script, scale, compressed, drop_rate).values(), key=lambda r: r.log_ns)
+
+
+def device_streams(script: Script, scale: float, compressed: bool, drop_rate: float) -> dict[str, Iterator[Record]]:
+    """Each device's messages, in its own log-time order, by device: third_person, wrist, tactile_left,
+    tactile_right, robot (franka state and joint states), gripper, spacemouse (twist and joy)."""
     secs, start = script.seconds, script.start_ns
     scene = SceneRenderer(script, scale, _rng(script, 1))
     w, h = tactile.frame_size(scale)
     bank = tactile.noise_bank(h, w, _rng(script, 2))
     left = tactile.TactileRenderer(script, "left", scale, _rng(script, 3), bank)
     right = tactile.TactileRenderer(script, "right", scale, _rng(script, 4), bank)
-    cams = [(TOPIC_THIRD, "camera_third_color_optical_frame", scene.third_person, 10),
-            (TOPIC_WRIST, "camera_wrist_color_optical_frame", scene.wrist, 11)]
-    streams: list[Iterator[Record]] = []
-    for topic, frame_id, render, k in cams:
+    cams = [("third_person", TOPIC_THIRD, "camera_third_color_optical_frame", scene.third_person, 10),
+            ("wrist", TOPIC_WRIST, "camera_wrist_color_optical_frame", scene.wrist, 11)]
+    streams: dict[str, Iterator[Record]] = {}
+    for device, topic, frame_id, render, k in cams:
         times = timing.stream_times(timing.CAMERA, secs, start, drop_rate, _rng(script, k))
-        streams.append(_camera(topic, frame_id, render, times, compressed))
-    for topic, frame_id, rend, k in [(TOPIC_TAC_L, "xense_left", left, 12), (TOPIC_TAC_R, "xense_right", right, 13)]:
+        streams[device] = _camera(topic, frame_id, render, times, compressed)
+    for device, topic, frame_id, rend, k in [("tactile_left", TOPIC_TAC_L, "xense_left", left, 12),
+                                             ("tactile_right", TOPIC_TAC_R, "xense_right", right, 13)]:
         times = timing.stream_times(timing.TACTILE, secs, start, drop_rate, _rng(script, k))
-        streams.append(_images(topic, frame_id, rend.frame, times, "bgr8"))
+        streams[device] = _images(topic, frame_id, rend.frame, times, "bgr8")
     robot = timing.stream_times(timing.ROBOT, secs, start, 0.0, _rng(script, 14))
-    streams.append(_robot(script, robot, _rng(script, 15)))
+    streams["robot"] = _robot(script, robot, _rng(script, 15))
     grip = timing.stream_times(timing.GRIPPER, secs, start, 0.0, _rng(script, 16))
-    streams.append(_gripper(script, grip))
-    streams.append(_spacenav(script, _rng(script, 17)))
-    yield Record(TOPIC_TASK, "task", start, start, 0, "", script.spec.text)
-    yield from heapq.merge(*streams, key=lambda r: r.log_ns)
+    streams["gripper"] = _gripper(script, grip)
+    streams["spacemouse"] = _spacenav(script, _rng(script, 17))
+    return streams
 
 
 def _images(topic: str, frame_id: str, render: Any, times: timing.StreamTimes, encoding: str) -> Iterator[Record]:

@@ -1,0 +1,226 @@
+"""`tactool record` on the simulated rig: what it writes converts, validates and holds exactly the simulated
+messages; stalls are reported; a killed recorder leaves a readable file; keys and buttons control episodes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from tactool.cli import app
+from tactool.cli.record import PlainUi
+from tactool.record.control import Control, Event
+from tactool.record.recorder import Recorder, RecordOptions
+from tactool.record.rig import RigError, load_rig, sim_rig
+from tactool.sources.mcap import McapSource
+from tactool.synth import SynthConfig, write_logs
+from tactool.synth.stream import TOPIC_JOY, TOPIC_TAC_L, Record, device_streams
+from tactool.synth.trajectory import build_script
+
+runner = CliRunner()
+CFG = SynthConfig(episodes=2, seconds=2.0, task="play-mahjong", scale=0.1, seed=3)
+
+
+def _raw(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
+    """(log time, sequence, CDR bytes) of every message, by topic."""
+    out: dict[str, list[tuple[int, int, bytes]]] = {}
+    with McapSource(path) as src:
+        for m in src.raw_messages():
+            out.setdefault(m.topic, []).append((m.log_time_ns, m.sequence, m.data))
+    return {k: sorted(v) for k, v in out.items()}
+
+
+def test_unpaced_recording_holds_exactly_the_synthetic_messages_and_converts(tmp_path: Path) -> None:
+    from tactool.convert import ConvertOptions, convert
+    from tactool.curate.validate import validate
+
+    rig = sim_rig(CFG, paced=False)
+    results = Recorder(rig, RecordOptions(out=tmp_path / "rec", episodes=2, operator="ana"), Control(),
+                       PlainUi(quiet=True)).run()
+    assert [r.kept for r in results] == [True, True]
+    assert all(r.check["status"] == "ok" and r.check["contact"] for r in results), [r.check for r in results]
+    synth = write_logs(tmp_path / "synth", CFG)
+    recorded = sorted((tmp_path / "rec").glob("episode_*.mcap"))
+    assert [p.name for p in recorded] == [p.name for p in synth]
+    for rec_path, synth_path in zip(recorded, synth, strict=True):
+        got, want = _raw(rec_path), _raw(synth_path)
+        assert got.keys() == want.keys()
+        for topic in want:
+            assert got[topic] == want[topic], topic  # same times, counters and bytes, message for message
+    a = convert(recorded, tmp_path / "ds_rec", ConvertOptions())
+    b = convert(synth, tmp_path / "ds_synth", ConvertOptions())
+    assert a.rejected == [] and b.rejected == [] and a.out is not None and b.out is not None
+    import pandas as pd
+
+    for name in ("data/chunk-000/file-000.parquet",):
+        pd.testing.assert_frame_equal(pd.read_parquet(a.out / name), pd.read_parquet(b.out / name))
+    report = validate(a.out)
+    assert report.errors == [], report.errors
+    meta = json.loads((a.out / "meta/tactool/episodes/episode_000000.json").read_text())
+    assert meta["operator"] == "ana"
+    lines = [json.loads(x) for x in (tmp_path / "rec/recording.jsonl").read_text().splitlines()]
+    assert [x["episode"] for x in lines] == [0, 1] and all(x["kept"] for x in lines)
+
+
+def test_cli_records_in_real_time_with_host_receive_times_and_device_stamps(tmp_path: Path) -> None:
+    t_before = time.time_ns()
+    res = runner.invoke(app, ["record", "--sim", "--episodes", "1", "--seconds", "1.5", "--sim-scale", "0.1",
+                              "--sim-task", "play-mahjong", "--seed", "3", "--out", str(tmp_path / "rec"),
+                              "--preview-save", str(tmp_path / "preview.rrd"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "preview.rrd").stream().collect().stream():
+        if not chunk.is_static:
+            rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.to_record_batch().num_rows
+    assert 8 <= rows["/xense/left/rectify"] <= 16 and 8 <= rows["/camera_wrist/color/image_raw"] <= 16, rows
+    assert rows["/robot/gripper_width"] > 30
+    ep = doc["episodes"][0]
+    assert ep["kept"] and ep["check"]["status"] in ("ok", "warning")
+    rates = {t: s["rate_hz"] for t, s in ep["check"]["streams"].items() if s["nominal_hz"] == 30.0}
+    assert all(25 < r < 35 for r in rates.values()), rates
+    # The frames are the simulated device's own, pixel for pixel, by its frame counter.
+    script = build_script(SynthConfig(episodes=1, seconds=1.5, task="play-mahjong", scale=0.1, seed=3), 0)
+    want = {r.seq: r for r in device_streams(script, 0.1, False, 0.0)["tactile_left"]}
+    with McapSource(Path(ep["file"])) as src:
+        msgs = list(src.messages([TOPIC_TAC_L]))
+    assert len(msgs) > 30
+    for m in msgs:
+        w = want[m.msg.header.seq] if hasattr(m.msg.header, "seq") else None
+        seq = m.index if w is None else m.msg.header.seq
+        frame = np.frombuffer(bytes(m.msg.data), np.uint8).reshape(m.msg.height, m.msg.width, 3)
+        np.testing.assert_array_equal(frame, want[seq].data)
+        # log time: the host's receive time, during the run; the stamp: the device's clock on the host's
+        assert t_before < m.log_time_ns < time.time_ns()
+        stamp = m.msg.header.stamp.sec * 10**9 + m.msg.header.stamp.nanosec
+        assert abs(stamp - m.log_time_ns) < 50_000_000
+
+
+def test_stalled_stream_is_reported_live_and_in_the_check(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("version: 1\nsim: {scale: 0.1, task: play-mahjong}\ndevices:\n"
+                   "  - {driver: sim, role: third_person}\n"
+                   "  - {driver: sim, role: tactile_left, options: {stall_at: 0.6, stall_for: 0.8}}\n"
+                   "  - {driver: sim, role: robot}\n")
+    res = runner.invoke(app, ["record", "--rig", str(rig), "--episodes", "1", "--seconds", "2.2",
+                              "--out", str(tmp_path / "rec"), "--json"])
+    assert res.exit_code == 0, res.output
+    check = json.loads(res.stdout)["episodes"][0]["check"]
+    assert check["status"] == "warning"
+    stalls = check["streams"][TOPIC_TAC_L]["stalls"]
+    assert len(stalls) == 1 and 0.5 < stalls[0]["at_s"] < 0.75 and 0.7 < stalls[0]["seconds"] < 1.0, stalls
+    assert check["streams"][TOPIC_TAC_L]["dropped"] >= 20
+    assert any("stalled" in w and TOPIC_TAC_L in w for w in check["warnings"])
+    assert f"{TOPIC_TAC_L} stalled: no message" in res.stderr  # said the moment it happened
+    assert check["streams"]["/camera_third/color/image_raw"]["stalls"] == []
+
+
+def test_killed_recorder_leaves_a_readable_file_up_to_the_last_chunk(tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--episodes", "1", "--seconds", "30",
+           "--sim-scale", "0.1", "--chunk-mib", "0.05", "--out", str(out), "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    part = out / "episode_000000.mcap.part"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not part.exists() or part.stat().st_size < 1_500_000):
+        time.sleep(0.1)
+    killed_ns = time.time_ns()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert part.stat().st_size >= 1_500_000
+    from tactool.sources.salvage import salvage
+
+    report = salvage(part, tmp_path / "repaired")
+    # lost: at most the chunk in progress, and never more than the flush interval (1 s) of messages
+    assert report.last_log_time_ns is not None and killed_ns - report.last_log_time_ns < 1.0e9
+    with McapSource(tmp_path / "repaired" / part.name) as src:
+        topics = {t.name: t.count for t in src.topics()}
+    assert topics[TOPIC_TAC_L] > 20 and topics["/franka_state_controller/franka_states"] > 40, topics
+    res = runner.invoke(app, ["convert", str(part), "--salvage", "--out", str(tmp_path / "ds"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    # A new session in the same folder says what was interrupted and numbers on after it.
+    res = runner.invoke(app, ["record", "--sim", "--episodes", "1", "--seconds", "0.6", "--sim-scale", "0.1",
+                              "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    assert "interrupted recording" in res.stderr and str(part) in res.stderr.replace("\n", "")
+    assert json.loads(res.stdout)["episodes"][0]["file"].endswith("episode_000001.mcap")
+
+
+def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
+    out = tmp_path / "rec"
+    cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--seconds", "20", "--sim-scale", "0.1",
+           "--out", str(out), "--json"]
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdin is not None
+
+    def key(k: str, wait: float) -> None:
+        assert proc.stdin is not None
+        proc.stdin.write(k + "\n")
+        proc.stdin.flush()
+        time.sleep(wait)
+
+    time.sleep(3.0)  # imports and the devices opening
+    key("s", 1.2)  # start
+    key("s", 0.3)  # stop and keep
+    key("y", 0.3)  # success, for the episode just kept
+    key("s", 0.8)  # start
+    key("d", 0.3)  # stop and discard
+    key("q", 0.0)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr + stdout
+    eps = json.loads(stdout)["episodes"]
+    assert [(e["kept"], e["success"]) for e in eps] == [(True, True), (False, None)]
+    assert (out / "episode_000000.mcap").is_file()
+    assert (out / "discarded/episode_000001.mcap.discarded").is_file()
+    with McapSource(out / "episode_000000.mcap") as src:
+        assert src.episode == {"success": True}
+
+
+def test_spacemouse_buttons_act_on_their_press() -> None:
+    c = Control(spacemouse={"start_stop": 0, "discard": 1})
+
+    def joy(*buttons: int) -> Record:
+        return Record(TOPIC_JOY, "joy", 0, 0, 0, "", (np.zeros(6), np.array(buttons, np.int32)))
+
+    for b in [(0, 0), (1, 0), (1, 0), (0, 0), (0, 1), (0, 1), (1, 1)]:
+        c.observe(joy(*b))
+    assert c.poll() == [Event.TOGGLE, Event.DISCARD, Event.TOGGLE]
+    unmapped = Control()
+    unmapped.observe(joy(1, 1))
+    assert unmapped.poll() == []
+
+
+@pytest.mark.parametrize(("devices", "message"), [
+    ("  - {driver: webcam, role: wrist}\n", "devices[0]: unknown driver 'webcam'"),
+    ("  - {driver: sim, role: elbow}\n", "devices[0]: unknown role 'elbow'"),
+    ("  - {driver: sim, role: wrist}\n  - {driver: sim, role: wrist}\n", "devices[1]: role wrist is already"),
+    ("  - {driver: sim, role: wrist}\n  - {driver: realsense, role: third_person}\n", "cannot be mixed"),
+    ("", "non-empty `devices:` list"),
+])
+def test_rig_file_errors_name_the_file_and_entry(tmp_path: Path, devices: str, message: str) -> None:
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("version: 1\ndevices:\n" + devices)
+    with pytest.raises(RigError, match=r"rig\.yaml") as err:
+        load_rig(rig)
+    assert message in str(err.value)
+    res = runner.invoke(app, ["record", "--rig", str(rig), "--out", str(tmp_path / "o"), "--episodes", "1",
+                              "--seconds", "1"])
+    assert res.exit_code == 1 and message in str(res.exception)
+
+
+def test_cli_refuses_unclear_requests(tmp_path: Path) -> None:
+    for args, message in [([], "--rig RIG.yaml or --sim"), (["--sim", "--episodes", "2"], "needs --seconds"),
+                          (["--sim", "--compression", "brotli"], "--compression 'brotli'")]:
+        res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), *args])
+        assert res.exit_code == 1 and message in str(res.exception), res.output
+    assert not (tmp_path / "o").exists()
