@@ -224,3 +224,24 @@ def test_cli_refuses_unclear_requests(tmp_path: Path) -> None:
         res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), *args])
         assert res.exit_code == 1 and message in str(res.exception), res.output
     assert not (tmp_path / "o").exists()
+
+
+def test_live_table_shows_rates_drops_and_stalls() -> None:
+    from io import StringIO
+
+    from rich.console import Console
+
+    from tactool.cli.record import LiveUi
+
+    buf = StringIO()
+    ui = LiveUi(Console(file=buf, force_terminal=True, width=120))
+    ui.status("recording episode 0")
+    ui.rows("episode 0", [{"topic": TOPIC_TAC_L, "rate_hz": 0, "nominal_hz": 30.0, "count": 12, "dropped": 3,
+                           "stalled": True},
+                          {"topic": TOPIC_JOY, "rate_hz": 4, "nominal_hz": None, "count": 9, "dropped": 0,
+                           "stalled": False}])
+    ui.live.refresh()
+    ui.warn(f"{TOPIC_TAC_L} stalled: no message for 0.30 s")
+    ui.close()
+    out = buf.getvalue()
+    assert TOPIC_TAC_L in out and "stalled" in out and "on change" in out and "recording episode 0" in out

@@ -545,3 +545,23 @@ def test_record_a_robot_behind_the_bridge(http_bridge: Callable[..., tuple[str, 
     assert counts[TOPIC_FRANKA] == counts[TOPIC_JOINTS] == counts[TOPIC_GRIPPER] == \
         ep["check"]["streams"][TOPIC_FRANKA]["count"]
     assert task == ["hold still"]
+
+
+def test_teleop_needs_a_spacemouse_and_known_settings(http_bridge: Callable[..., tuple[str, Bridge]],
+                                                      tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from tactool.cli import app
+
+    url, bridge = http_bridge()
+    rig = tmp_path / "rig.yaml"
+    mouse = "  - {driver: spacemouse, role: spacemouse}\n"
+    for teleop, devices, message in [("{}", "", "teleop: needs a robot"),
+                                     ("{v_max: 0.1, speed: 2}", mouse, "teleop: unknown setting 'speed'"),
+                                     ("{v_max: fast}", mouse, "teleop.v_max: must be a number")]:
+        rig.write_text(f"version: 1\nteleop: {teleop}\ndevices:\n  - {{driver: franka-bridge, role: robot, "
+                       f"options: {{url: '{url}'}}}}\n{devices}")
+        res = CliRunner().invoke(app, ["record", "--rig", str(rig), "--episodes", "1", "--seconds", "1",
+                                       "--out", str(tmp_path / "rec")])
+        assert res.exit_code == 1 and message in str(res.exception) and "rig.yaml" in str(res.exception)
+    assert bridge.requests == 0 and not (tmp_path / "rec").exists()  # refused before any device was opened

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich.console import Console
 from rich.markup import escape
 
 from tactool.cli.common import err_console, print_json
@@ -16,10 +17,10 @@ class LiveUi:
     """A rich table of the streams (rate over the last second, count, drops) redrawn 4 times a second,
     warnings and episode summaries printed above it."""
 
-    def __init__(self) -> None:
+    def __init__(self, console: Console | None = None) -> None:
         from rich.live import Live
 
-        self.live = Live(console=err_console, refresh_per_second=4, transient=True)
+        self.live = Live(console=console or err_console, refresh_per_second=4, transient=True)
         self.live.start()
         self._status = ""
         self._last = 0.0

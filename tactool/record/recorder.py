@@ -26,7 +26,7 @@ from tactool.record.mcapfile import CHECK_METADATA, PART, EpisodeFile
 from tactool.record.monitor import Monitor
 from tactool.record.rig import Rig
 from tactool.sources.mcap import EPISODE_METADATA
-from tactool.synth.stream import TOPIC_JOY, TOPIC_TASK, Record
+from tactool.synth.stream import TOPIC_TASK, Record
 
 LOG_FILE = "recording.jsonl"  # one line per episode: file, kept, task, operator, success, check
 DISCARDED = "discarded"  # discarded episodes go here as *.mcap.discarded (convert does not read them)
@@ -200,13 +200,9 @@ class Recorder:
         from tactool.record.teleop import Teleop
 
         robots = [d for d in self.rig.drivers if isinstance(d, RobotDriver)]
-        if not robots or not any(s.topic == TOPIC_JOY for s in self.streams):
-            raise RecordError(f"{self.rig.name}: teleop needs a robot (franka-bridge, franky, panda-py) and a "
-                              "SpaceMouse among the devices")
-        try:
-            return Teleop.from_settings(cast(RobotDriver, robots[0]).robot, settings, self.ui.warn)
-        except (TypeError, ValueError) as err:
-            raise RecordError(f"{self.rig.name}: {err}") from err
+        if not robots:  # the rig file's check lets only a robot driver play the robot role
+            raise RecordError(f"{self.rig.name}: teleop needs a robot driver")
+        return Teleop.from_settings(cast(RobotDriver, robots[0]).robot, settings, self.ui.warn)
 
     def _emit(self, rec: Record) -> None:
         if self._teleop is not None:

@@ -120,6 +120,22 @@ def load_rig(path: Path, sim_defaults: SynthConfig | None = None, paced: bool = 
         except (ValueError, DeviceError) as err:
             raise _fail(path, f"devices[{i}]", str(err)) from err
     teleop = doc.get("teleop")
-    if teleop is not None and not isinstance(teleop, dict):
-        raise _fail(path, "teleop", "a mapping of settings ({} for the defaults)")
+    if teleop is not None:
+        _check_teleop(path, teleop, specs)
     return Rig(name=str(path), drivers=drivers, operator=operator, control=control, teleop=teleop)
+
+
+def _check_teleop(path: Path, teleop: Any, specs: list[DeviceSpec]) -> None:
+    from tactool.record.teleop import SETTINGS
+
+    if not isinstance(teleop, dict):
+        raise _fail(path, "teleop", "a mapping of settings ({} for the defaults)")
+    roles = {s.role for s in specs}
+    if not {"robot", "spacemouse"} <= roles:
+        raise _fail(path, "teleop", "needs a robot (franka-bridge, franky, panda-py) and a SpaceMouse among the "
+                    "devices")
+    for key, value in teleop.items():
+        if key not in SETTINGS:
+            raise _fail(path, "teleop", f"unknown setting {key!r} (known: {', '.join(SETTINGS)})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+            raise _fail(path, f"teleop.{key}", f"must be a number >= 0, not {value!r}")

@@ -21,6 +21,8 @@ import numpy.typing as npt
 from tactool.record.drivers.robot import Robot
 from tactool.synth.stream import TOPIC_JOY, TOPIC_TWIST, V_MAX, W_MAX, Record
 
+SETTINGS = ("v_max", "w_max", "rate", "open_width", "close_width", "stale_s")  # the rig file's teleop: keys
+
 
 class Teleop:
     def __init__(self, robot: Robot, warn: Callable[[str], None], v_max: float = V_MAX, w_max: float = W_MAX,
@@ -41,11 +43,7 @@ class Teleop:
 
     @classmethod
     def from_settings(cls, robot: Robot, settings: dict[str, Any], warn: Callable[[str], None]) -> Teleop:
-        known = {"v_max", "w_max", "rate", "open_width", "close_width", "stale_s"}
-        unknown = sorted(set(settings) - known)
-        if unknown:
-            raise ValueError(f"teleop: unknown setting {unknown[0]!r} (known: {', '.join(sorted(known))})")
-        return cls(robot, warn, **{k: float(v) for k, v in settings.items()})
+        return cls(robot, warn, **{k: float(settings[k]) for k in SETTINGS if k in settings})
 
     def observe(self, rec: Record) -> None:
         """A SpaceMouse message (other topics are ignored)."""

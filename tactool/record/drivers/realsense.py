@@ -9,7 +9,7 @@ wall clock (milliseconds since the epoch), which is the clock `HostClock` stamps
 in the `system_time` domain (host time at arrival, firmware without global time) is used as is, too. A frame
 in the `hardware_clock` domain (the camera's own clock since power-on), and every frame of a playback file
 (recorded in the past), is mapped to the host by the offset between receive and capture time of the first
-frame of the episode, which keeps the camera's frame spacing.
+frame it delivers, which keeps the camera's frame spacing.
 
 Option `playback: PATH` reads a recording of the RealSense viewer or of librealsense's recorder (.bag or
 .db3) through the same pipeline instead of a camera: a rig can be rehearsed without the hardware.
@@ -130,7 +130,7 @@ class RealSenseDriver:
                 raise DeviceError(self.name, f"the camera failed while streaming ({err})") from err
             if not ok:
                 if self._player is not None and self._player.current_status() == rs.playback_status.stopped:
-                    stop.wait()  # the recording is over: nothing more comes this episode
+                    stop.wait()  # the recording is over: nothing more comes this session
                     return
                 # One missed wait is no failure (the monitor shows the stall); a long silence is.
                 if time.monotonic() - last_frame > self.stall_s:

@@ -7,7 +7,7 @@ robot's FCI through libfranka themselves. `RobotDriver` polls `state()` and reco
 the arm's JointState and the gripper's JointState, the three topics franka_ros publishes.
 
 Header stamps: the robot's own time (libfranka's `time`, seconds since the controller booted) is mapped to
-the host by the offset between receive time and robot time of the first state of each episode, so header
+the host by the offset between receive time and robot time of the first state it reads, so header
 stamps keep the controller's 1 kHz clock spacing and never jump with network jitter; the offset is taken
 afresh when the robot's clock goes backwards (a controller reboot).
 """

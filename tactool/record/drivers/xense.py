@@ -15,7 +15,7 @@ The image is recorded as it comes, `bgr8`, as the synthetic rig and the Xense RO
 
 The SDK hands out the latest frame whenever asked, so the driver polls (option rate, default 30 Hz) and
 skips a poll that returns the frame it already has (same sensor time stamp). Header stamps are the sensor's
-time stamps mapped to the host by the offset at the first frame of the episode (the SDK does not say which
+time stamps mapped to the host by the offset at the first frame it delivers (the SDK does not say which
 clock they count from), or the receive time where the SDK gives no time stamp.
 """
 
