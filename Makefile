@@ -28,7 +28,7 @@ browser:
 	@bash scripts/ensure-chromium
 
 unit: venv browser
-	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q
+	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q --durations=15
 
 test: lint typecheck unit
 

@@ -169,14 +169,17 @@ def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
         proc.stdin.flush()
         time.sleep(wait)
 
-    time.sleep(3.0)  # imports and the devices opening
-    key("s", 1.2)  # start
-    key("s", 0.3)  # stop and keep
-    key("y", 0.3)  # success, for the episode just kept
-    key("s", 0.8)  # start
-    key("d", 0.3)  # stop and discard
-    key("q", 0.0)
-    stdout, stderr = proc.communicate(timeout=60)
+    try:
+        time.sleep(3.0)  # imports and the devices opening
+        key("s", 1.2)  # start
+        key("s", 0.3)  # stop and keep
+        key("y", 0.3)  # success, for the episode just kept
+        key("s", 0.8)  # start
+        key("d", 0.3)  # stop and discard
+        key("q", 0.0)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()  # never left running by a failure
     assert proc.returncode == 0, stderr + stdout
     eps = json.loads(stdout)["episodes"]
     assert [(e["kept"], e["success"]) for e in eps] == [(True, True), (False, None)]
@@ -194,10 +197,10 @@ def test_spacemouse_buttons_act_on_their_press() -> None:
 
     for b in [(0, 0), (1, 0), (1, 0), (0, 0), (0, 1), (0, 1), (1, 1)]:
         c.observe(joy(*b))
-    assert c.poll() == [Event.TOGGLE, Event.DISCARD, Event.TOGGLE]
+    assert [c.next(), c.next(), c.next(), c.next()] == [Event.TOGGLE, Event.DISCARD, Event.TOGGLE, None]
     unmapped = Control()
     unmapped.observe(joy(1, 1))
-    assert unmapped.poll() == []
+    assert unmapped.next() is None
 
 
 @pytest.mark.parametrize(("devices", "message"), [
@@ -245,3 +248,20 @@ def test_live_table_shows_rates_drops_and_stalls() -> None:
     ui.close()
     out = buf.getvalue()
     assert TOPIC_TAC_L in out and "stalled" in out and "on change" in out and "recording episode 0" in out
+
+
+def test_a_burst_of_keys_is_taken_one_event_at_a_time(tmp_path: Path) -> None:
+    """Keys that arrive together (a pipe, a busy machine) each act in turn; none is lost with the one before."""
+    import threading
+
+    control = Control()
+    for ev in (Event.TOGGLE, Event.TOGGLE, Event.SUCCESS, Event.TOGGLE, Event.DISCARD, Event.QUIT):
+        control.push(ev)
+    rig = sim_rig(SynthConfig(episodes=1, seconds=30.0, scale=0.1), paced=True)
+    out: list[list[tuple[bool, bool | None]]] = []
+    t = threading.Thread(target=lambda: out.append([(r.kept, r.success) for r in Recorder(
+        rig, RecordOptions(out=tmp_path / "rec"), control, PlainUi(quiet=True)).run()]))
+    t.start()
+    t.join(60)
+    assert not t.is_alive(), "the recorder did not quit"
+    assert out == [[(True, True), (False, None)]]

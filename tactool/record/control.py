@@ -11,7 +11,6 @@ press like space and d.
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import queue
 import sys
@@ -79,12 +78,13 @@ class Control:
     def push(self, event: Event) -> None:
         self._events.put(event)
 
-    def poll(self) -> list[Event]:
-        out: list[Event] = []
-        with contextlib.suppress(queue.Empty):
-            while True:
-                out.append(self._events.get_nowait())
-        return out
+    def next(self) -> Event | None:
+        """The oldest event not yet taken, or None. One at a time: an event that ends an episode leaves
+        the ones after it (the next start, a quit) for whoever waits next."""
+        try:
+            return self._events.get_nowait()
+        except queue.Empty:
+            return None
 
 
 def _cbreak(stream: IO[str]) -> Callable[[], None] | None:

@@ -229,7 +229,7 @@ class Recorder:
     def _wait_start(self, pending: _Pending | None) -> tuple[bool, _Pending | None]:
         self.ui.status("ready: space or s starts an episode, q quits")
         while True:
-            for ev in self.control.poll():
+            while (ev := self.control.next()) is not None:
                 if ev in (Event.SUCCESS, Event.FAILURE) and pending is not None:
                     self._finalize(pending, ev is Event.SUCCESS)
                     pending = None
@@ -271,15 +271,16 @@ class Recorder:
                 for w in warnings:
                     self.ui.warn(f"{title}: {w}")
                 self.ui.rows(f"{title} · {time.monotonic() - t0:5.1f} s", rows)
-                events = self.control.poll()
-                for ev in events:
-                    success = True if ev is Event.SUCCESS else False if ev is Event.FAILURE else success
-                if Event.DISCARD in events:
+                ev = self.control.next()
+                while ev in (Event.SUCCESS, Event.FAILURE):
+                    success = ev is Event.SUCCESS
+                    ev = self.control.next()
+                if ev is Event.DISCARD:
                     kept = False
                     break
-                if Event.TOGGLE in events:
+                if ev is Event.TOGGLE:
                     break
-                if Event.QUIT in events:
+                if ev is Event.QUIT:
                     keep_going = False
                     break
                 if act.error is not None:
