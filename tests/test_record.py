@@ -265,3 +265,29 @@ def test_a_burst_of_keys_is_taken_one_event_at_a_time(tmp_path: Path) -> None:
     t.join(60)
     assert not t.is_alive(), "the recorder did not quit"
     assert out == [[(True, True), (False, None)]]
+
+
+def test_a_disk_that_refuses_stops_the_recording_and_leaves_the_part(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from tactool.record import mcapfile
+
+    write = mcapfile.EpisodeFile.write
+    calls = {"n": 0}
+
+    def failing(self: mcapfile.EpisodeFile, rec: Record) -> None:
+        calls["n"] += 1
+        if calls["n"] > 60:
+            raise OSError(28, "No space left on device")
+        write(self, rec)
+
+    monkeypatch.setattr(mcapfile.EpisodeFile, "write", failing)
+    rig = sim_rig(CFG, paced=False)
+    results = Recorder(rig, RecordOptions(out=tmp_path / "rec", episodes=2), Control(), PlainUi(quiet=True)).run()
+    assert len(results) == 1  # the second episode is not started on a full disk
+    check = results[0].check
+    assert check["status"] == "error" and any("No space left" in p and "episode_000000.mcap.part" in p
+                                              for p in check["problems"]), check["problems"]
+    assert results[0].path == tmp_path / "rec/episode_000000.mcap.part" and results[0].path.is_file()
+    assert not (tmp_path / "rec/episode_000000.mcap").exists()
+    line = json.loads((tmp_path / "rec/recording.jsonl").read_text())
+    assert line["file"].endswith(".mcap.part") and line["check"]["status"] == "error"

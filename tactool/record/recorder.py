@@ -95,6 +95,7 @@ class _Pending:
 
     result: EpisodeResult
     file: EpisodeFile
+    write_failed: bool = False  # the file cannot be finished: it stays .part as it is
 
 
 class _Marker:
@@ -131,17 +132,18 @@ class Recorder:
 
     def run(self) -> list[EpisodeResult]:
         out = self.opts.out
+        if self.rig.teleop is not None:
+            self._teleop = self._make_teleop(self.rig.teleop)
+        if self.opts.preview:
+            from tactool.record.preview import Preview
+
+            self._preview = Preview(self.opts.preview)
         self._open_devices()  # a missing device stops here, before anything is written
         out.mkdir(parents=True, exist_ok=True)
         for part in sorted(out.glob(f"episode_*.mcap{PART}")):
             self.ui.warn(f"{part} is an interrupted recording; `tactool convert --salvage {part}` reads its "
                          "complete part")
-        if self.opts.preview:
-            from tactool.record.preview import Preview
-
-            self._preview = Preview(self.opts.preview)
-        if self.rig.teleop is not None:
-            self._teleop = self._make_teleop(self.rig.teleop)
+        if self._teleop is not None:
             self._teleop.start(self._stop)
         writer = threading.Thread(target=self._write_loop, name="record-writer", daemon=True)
         writer.start()
@@ -164,7 +166,7 @@ class Recorder:
                 active = self._start(index)
                 result, keep_going = self._record(active)
                 index, recorded = index + 1, recorded + 1
-                pending = _Pending(result, active.file)
+                pending = _Pending(result, active.file, active.error is not None)
                 if not keep_going or active.error:
                     break
         finally:
@@ -182,6 +184,8 @@ class Recorder:
         except BaseException:
             for d in opened:
                 _close_quietly(d)
+            if self._preview is not None:
+                self._preview.close()
             raise
 
     def _run_driver(self, d: Driver) -> None:
@@ -251,6 +255,8 @@ class Recorder:
             raise RecordError(f"{path} exists: episodes are never overwritten")
         file = EpisodeFile(path, self.streams, self.opts.chunk_bytes, self.opts.flush_s, self.opts.compression)
         monitor = Monitor(self.streams, self.tactile, start_ns, live_warnings=self.rig.paced)
+        for device, why in self._failed.items():  # failed earlier in the session: this episode lacks it too
+            monitor.fail(device, why)
         active = _Active(index, file, monitor, start_ns, task)
         with self._lock:
             self._active = active
@@ -325,7 +331,7 @@ class Recorder:
                                 "episode": r.index, "rig": self.rig.name}
         if r.success is not None:
             meta["success"] = "true" if r.success else "false"
-        if r.check["problems"] and any(p.startswith("writing failed") for p in r.check["problems"]):
+        if pending.write_failed:
             pending.file.abort()  # the disk refused: leave the .part as it is, nothing renamed
         else:
             pending.file.finish({EPISODE_METADATA: meta, CHECK_METADATA: {"json": json.dumps(r.check)}})
