@@ -2,19 +2,22 @@
 error of both, in one run.
 
 A model is trained first (or `--run` gives one): `tiny` on synthetic play-mahjong with the tactile cue,
-6 training and 2 held-out episodes. Every sampler then draws the same noise for the same held-out
-contexts; latency is the median of single-chunk samples (batch 1), as a robot would call it. Measured:
-the paper's fixed schedule (full forward at calls 1 and 3, the blocks' residual reused at the others), the
-adaptive mode, and a schedule calibrated on the TRAINING episodes: the fewest full calls (2 or 3, call 1
+6 training episodes, 2 calibration episodes and 2 test episodes, none shared. Every sampler then draws the
+same noise for the same test contexts; latency is the median of single-chunk samples (batch 1), as a robot
+would call it. Measured: the paper's fixed schedule (full forward at calls 1 and 3, the blocks' residual
+reused at the others), the adaptive mode, and a schedule calibrated on the CALIBRATION episodes (the
+dataset's `calib` split; `train` where a given dataset has none): the fewest full calls (2 or 3, call 1
 always full; the residual reused or extrapolated to first order) whose action MSE there stays within +5%
-of the uncached sampler. The held-out episodes never take part in the choice.
+of the uncached sampler. The model never trained on the calibration episodes, whose cache error is that of
+unseen data (on the training episodes it is lower: small, 300 steps, +0.5% there, +9.3% on test episodes);
+the test episodes never take part in the choice.
 The latency of larger sizes (small, base) is measured too, on randomly initialised weights (the cost of a
 forward pass does not depend on them).
 Target: >= 3x faster with the open-loop action MSE within +5% of the uncached sampler (the paper: 1.8x,
 1109 -> 619 ms on its GPU).
 
 usage: python benchmarks/cache.py [--size tiny] [--train-steps 600] [--run RUN --dataset DS] [--sizes small]
-       [--device cpu]
+       [--device cpu] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -36,10 +39,12 @@ def main() -> None:
     ap.add_argument("--dataset", type=Path, default=None)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--latency-samples", type=int, default=10)
+    ap.add_argument("--keep", type=Path, default=None, help="move the dataset and the trained run here (for --run)")
     args = ap.parse_args()
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
 
+    from tactool.dataset.reader import info
     from tactool.model.evaluate import ADAPTIVE_THRESHOLD, EvalOptions, evaluate
 
     tmp = Path(tempfile.mkdtemp(prefix="tactool-bench-cache-"))
@@ -53,11 +58,11 @@ def main() -> None:
             from tactool.model.train import EncoderSpec, TrainOptions, train
             from tactool.synth import SynthConfig, write_logs
 
-            logs = write_logs(tmp / "logs", SynthConfig(episodes=8, seconds=6.0, task="play-mahjong", scale=0.25,
+            logs = write_logs(tmp / "logs", SynthConfig(episodes=10, seconds=6.0, task="play-mahjong", scale=0.25,
                                                         cue=True, seed=11))
             ds = convert(logs, tmp / "ds", ConvertOptions()).out
             assert ds is not None
-            set_splits(ds, {"train": "0:6", "val": "6:8"})
+            set_splits(ds, {"train": "0:6", "calib": "6:8", "val": "8:10"})
             t0 = time.perf_counter()
             tr = train(ds, tmp / "run", make_config("vt-wam-bias", args.size, text_encoder="learned"),
                        EncoderSpec("pixels", side=16), TrainOptions(steps=args.train_steps, batch=16, lr=1e-3,
@@ -67,8 +72,9 @@ def main() -> None:
                   f"{time.perf_counter() - t0:.0f} s, final loss {tr.losses['total']:.3f}")
         assert ds is not None
         t0 = time.perf_counter()
-        chosen, tried = calibrate(run, ds, args.device)
-        print(f"calibrated on the training episodes in {time.perf_counter() - t0:.0f} s: {chosen} "
+        split = "calib" if "calib" in (info(ds).get("splits") or {}) else "train"
+        chosen, tried = calibrate(run, ds, args.device, split)
+        print(f"calibrated on the {split} episodes in {time.perf_counter() - t0:.0f} s: {chosen} "
               f"({len(tried)} schedules tried; best of each size: " + ", ".join(
                   f"{spec} {err:+.1%}" for spec, err in _best_per_size(tried)) + ")")
         res = evaluate(run, ds, None, EvalOptions(every=3, latency_samples=args.latency_samples, device=args.device,
@@ -91,11 +97,16 @@ def main() -> None:
         for size in [s for s in args.sizes.split(",") if s]:
             _random_weights_latency(run, size, args.device, args.latency_samples, ("paper", chosen))
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if args.keep is not None:
+            shutil.move(tmp, args.keep)
+            print(f"kept in {args.keep}: --run {args.keep / 'run'} --dataset {args.keep / 'ds'}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
-def calibrate(run: Path, dataset: Path, device: str, tolerance: float = 0.05) -> tuple[str, list[tuple[str, float]]]:
-    """The cache schedule with the fewest full calls whose action MSE on contexts of the training episodes
+def calibrate(run: Path, dataset: Path, device: str, split: str,
+              tolerance: float = 0.05) -> tuple[str, list[tuple[str, float]]]:
+    """The cache schedule with the fewest full calls whose action MSE on contexts of the `split` episodes
     stays within `tolerance` of the uncached sampler (ties: the smaller error); every schedule tried."""
     import itertools
 
@@ -107,7 +118,7 @@ def calibrate(run: Path, dataset: Path, device: str, tolerance: float = 0.05) ->
     from tactool.model.sample import SampleOptions
 
     r = ck.open_run(run)
-    data = load_eval_data(r, dataset, split_episodes(dataset, "train"), device)
+    data = load_eval_data(r, dataset, split_episodes(dataset, split), device)
     model = ck.load_model(r, device)
     ds = WamDataset(data, r.model_config.horizon)
     picks = list(range(0, len(ds), 6))[:96]
