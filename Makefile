@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tactool-installed
 
-.PHONY: venv demo test lint typecheck unit browser bench fuzz clean
+.PHONY: venv demo test lint typecheck unit system bench fuzz clean
 
 venv: $(STAMP)
 
@@ -23,11 +23,13 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy
 
-# Headless Chromium for the report's screenshot test (installed where the machine allows; else that test skips).
-browser:
-	@bash scripts/ensure-chromium
+# System packages some tests need, installed where the machine allows (else those tests skip): headless
+# Chromium for the report's screenshot, libusb for loading pyrealsense2.
+system:
+	@bash scripts/ensure-apt chromium "command -v chromium || command -v chromium-browser" "the report screenshot test"
+	@bash scripts/ensure-apt libusb-1.0-0 "ldconfig -p | grep -q libusb-1.0.so.0" "the RealSense driver tests"
 
-unit: venv browser
+unit: venv system
 	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q --durations=15
 
 test: lint typecheck unit

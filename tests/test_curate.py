@@ -24,7 +24,7 @@ from tactool.dataset.edit import NewColumn, write_columns
 from tactool.dataset.frames import frame_at
 from tactool.dataset.lerobot_compat import open_dataset
 from tactool.dataset.reader import episodes_table, info, read_columns
-from tactool.dataset.schema import ACTION, CONTACT_GATE, CONTACT_RHO, SPACEMOUSE
+from tactool.dataset.schema import ACTION, CONTACT_GATE, CONTACT_RHO, EPISODE_META, SPACEMOUSE
 from tactool.errors import DatasetError
 
 runner = CliRunner()
@@ -150,6 +150,43 @@ def test_filter_dry_run_writes_nothing(small_dataset: Path, tmp_path: Path) -> N
         assert row["keep"] == (row["task"] == one), row
     assert not out.exists() and _digests(small_dataset) == before
     assert not list(tmp_path.iterdir())
+
+
+def test_filter_by_seconds_and_sync_quality(small_dataset: Path, tmp_path: Path) -> None:
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds, copy_function=os.link)
+    lengths = [int(e["length"]) for e in episodes_table(ds)]
+    # episode 2's third-person camera lost sync at every 4th frame (a fresh file: the copy is hardlinked)
+    p = ds / EPISODE_META.format(index=2)
+    rec = json.loads(p.read_text())
+    rec["streams"]["third_person"]["gaps"] = [[i, 40.0] for i in range(0, lengths[2], 4)]
+    p.unlink()
+    p.write_text(json.dumps(rec))
+    quality = []
+    for e, n in enumerate(lengths):  # independently: share of frames listed in no stream's gaps
+        streams = json.loads((ds / EPISODE_META.format(index=e)).read_text())["streams"].values()
+        quality.append(1 - len({int(g[0]) for s in streams for g in s.get("gaps") or []}) / n)
+    assert quality[2] < 0.8
+    fps = float(info(ds)["fps"])
+    seconds = [n / fps for n in lengths]
+    mid = (min(seconds) + max(seconds)) / 2 if len(set(seconds)) > 1 else seconds[0]
+    q_mid = float(np.median(quality))
+    for args, lo, hi, q in ((("--min-seconds", str(mid)), mid, None, None),
+                            (("--max-seconds", str(mid)), None, mid, None),
+                            (("--min-sync-quality", str(q_mid)), None, None, q_mid)):
+        res = _json("filter", str(ds), "--dry-run", *args)
+        for e, row in enumerate(res["episodes"]):
+            assert row["seconds"] == pytest.approx(seconds[e], abs=1e-3)
+            assert row["sync_quality"] == pytest.approx(quality[e])
+            why = ([f"{seconds[e]:.2f} s < {lo:g} s"] if lo is not None and seconds[e] < lo else []) + \
+                  ([f"{seconds[e]:.2f} s > {hi:g} s"] if hi is not None and seconds[e] > hi else []) + \
+                  ([f"sync quality {quality[e]:.3f} < {q:g}"] if q is not None and quality[e] < q else [])
+            assert row["reasons"] == why and row["keep"] == (not why), (args, e, row)
+        assert 0 < len(res["kept"]) < len(lengths) or len(set(seconds)) == 1, (args, res["kept"])
+    assert 2 not in res["kept"]
+    res = _cli("filter", str(ds), "--dry-run", "--min-seconds", "3", "--max-seconds", "2", ok=False)
+    assert isinstance(res.exception, DatasetError) and "--min-seconds 3.0 is above --max-seconds 2.0" in str(
+        res.exception)
 
 
 def test_filter_drops_episode_without_reencoding(small_dataset: Path, filtered: Path) -> None:

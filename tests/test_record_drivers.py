@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from tactool.record.drivers import make_driver
-from tactool.record.drivers.base import DeviceError, DeviceSpec, HostClock
+from tactool.record.drivers.base import DeviceError, DeviceSpec, HostClock, import_or_fail
 from tactool.record.drivers.robot import BridgeRobot, RobotDriver
 from tactool.synth import rosmsg
 from tactool.synth.stream import (
@@ -58,6 +58,19 @@ def test_missing_library_names_device_and_extra(monkeypatch: pytest.MonkeyPatch,
     assert f"{module!r} is not installed" in msg
 
 
+@pytest.mark.parametrize("error", ["ImportError", "OSError"])
+def test_missing_system_library_is_named(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, error: str) -> None:
+    # a package that is installed but whose compiled part cannot load the shared library it links
+    (tmp_path / "needs_libfoo.py").write_text(
+        f"raise {error}('libfoo-1.0.so.0: cannot open shared object file: No such file or directory')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(DeviceError) as info:
+        import_or_fail("needs_libfoo", "RealSense 1 (wrist)", "realsense")
+    msg = str(info.value)
+    assert msg.startswith("RealSense 1 (wrist): the Python package 'needs_libfoo' is installed but cannot load")
+    assert "libfoo-1.0.so.0" in msg and "package manager" in msg and "pip install" not in msg
+
+
 def test_bad_roles_and_options() -> None:
     with pytest.raises(DeviceError, match="role must be one of third_person, wrist"):
         make_driver(DeviceSpec("realsense", "tactile_left"))
@@ -80,10 +93,21 @@ def test_bad_roles_and_options() -> None:
 # ---------------------------------------------------------------- RealSense
 
 
+def _pyrealsense2() -> Any:
+    """pyrealsense2, or a skip saying why it cannot be used here (not installed, or libusb missing)."""
+    try:
+        import pyrealsense2
+    except ModuleNotFoundError:
+        pytest.skip("pyrealsense2 is not installed (extra realsense)")
+    except ImportError as err:
+        pytest.skip(f"pyrealsense2 cannot load a system library ({err}); `make system` installs libusb-1.0-0")
+    return pyrealsense2
+
+
 def _record_realsense(path: Path, frames: int, width: int = 64, height: int = 48, fps: int = 30) -> float:
     """A librealsense recording of a software device (serial SW123): frame i is filled with 10 * i and
     numbered 100 + i, stamped in the global time domain 1/fps apart. Returns the first stamp [ms]."""
-    rs = pytest.importorskip("pyrealsense2")
+    rs = _pyrealsense2()
     dev = rs.software_device()
     dev.register_info(rs.camera_info.serial_number, "SW123")
     sensor = dev.add_sensor("Color")
@@ -138,7 +162,7 @@ def _run(driver: Any, until: Callable[[list[Record]], bool], timeout_s: float = 
 
 
 def test_realsense_empty_device_list() -> None:
-    rs = pytest.importorskip("pyrealsense2")
+    rs = _pyrealsense2()
     if len(rs.context().query_devices()) > 0:
         pytest.skip("a RealSense camera is connected")
     for serial in ("123456", None):

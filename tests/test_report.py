@@ -255,7 +255,7 @@ def test_helpers() -> None:
 def chromium() -> str:
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
-        pytest.skip("headless Chromium not installed (Debian package chromium; `scripts/ensure-chromium` installs it)")
+        pytest.skip("headless Chromium not installed (Debian package chromium; `make system` installs it)")
     return exe
 
 

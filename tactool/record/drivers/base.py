@@ -78,11 +78,11 @@ def import_or_fail(module: str, device: str, extra: str) -> Any:
 
     try:
         return importlib.import_module(module)
-    except ImportError as err:
+    except ModuleNotFoundError as err:
         raise DeviceError(device, f"the Python package {module!r} is not installed ({err})", extra=extra) from err
-    except OSError as err:  # the package is there but a system library it loads is not
-        raise DeviceError(device, f"the Python package {module!r} cannot load a system library ({err})",
-                          extra=extra) from err
+    except (ImportError, OSError) as err:  # the package is there but a system library it loads is not
+        raise DeviceError(device, f"the Python package {module!r} is installed but cannot load a system library "
+                          f"({err}); install that library with the system's package manager") from err
 
 
 @dataclass(frozen=True)
