@@ -226,6 +226,11 @@ def test_cli_refuses_unclear_requests(tmp_path: Path) -> None:
                           (["--sim", "--compression", "brotli"], "--compression 'brotli'")]:
         res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), *args])
         assert res.exit_code == 1 and message in str(res.exception), res.output
+    if sys.platform != "darwin":  # no display: the viewer cannot open, the file can be written instead
+        res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), "--sim", "--preview", "--episodes", "1",
+                                  "--seconds", "1"], env={"DISPLAY": None, "WAYLAND_DISPLAY": None})
+        assert res.exit_code == 1 and "needs a display" in str(res.exception) and "--preview-save" in str(
+            res.exception), res.output
     assert not (tmp_path / "o").exists()
 
 

@@ -143,6 +143,7 @@ def record(
     from tactool.record.recorder import Recorder, RecordOptions
     from tactool.record.rig import load_rig, sim_rig
     from tactool.synth import SynthConfig
+    from tactool.viz.session import default_sink
 
     if sim == (rig_file is not None):
         raise TactoolError("give either --rig RIG.yaml or --sim")
@@ -152,6 +153,9 @@ def record(
         raise TactoolError("--episodes needs --seconds (how long each episode runs)")
     if preview and preview_save is not None:
         raise TactoolError("give --preview or --preview-save, not both")
+    if preview and default_sink() != "spawn":
+        raise TactoolError("--preview opens the Rerun viewer, which needs a display (DISPLAY and WAYLAND_DISPLAY "
+                           "are unset); use --preview-save FILE.rrd and open the file with `rerun FILE.rrd`")
     if out.exists() and not out.is_dir():
         raise TactoolError(f"{out}: exists and is not a folder")
     length = seconds if seconds is not None else 600.0
