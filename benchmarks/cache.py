@@ -17,7 +17,7 @@ Target: >= 3x faster with the open-loop action MSE within +5% of the uncached sa
 1109 -> 619 ms on its GPU).
 
 usage: python benchmarks/cache.py [--size tiny] [--train-steps 600] [--run RUN --dataset DS] [--sizes small]
-       [--device cpu] [--keep DIR]
+       [--device cpu] [--seed 0] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ def main() -> None:
     ap.add_argument("--run", type=Path, default=None, help="an existing run (with --dataset) instead of training")
     ap.add_argument("--dataset", type=Path, default=None)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--seed", type=int, default=0, help="draws another synthetic dataset and training run")
     ap.add_argument("--latency-samples", type=int, default=10)
     ap.add_argument("--keep", type=Path, default=None, help="move the dataset and the trained run here (for --run)")
     args = ap.parse_args()
@@ -59,14 +60,15 @@ def main() -> None:
             from tactool.synth import SynthConfig, write_logs
 
             logs = write_logs(tmp / "logs", SynthConfig(episodes=10, seconds=6.0, task="play-mahjong", scale=0.25,
-                                                        cue=True, seed=11))
+                                                        cue=True, seed=11 + args.seed))
             ds = convert(logs, tmp / "ds", ConvertOptions()).out
             assert ds is not None
             set_splits(ds, {"train": "0:6", "calib": "6:8", "val": "8:10"})
             t0 = time.perf_counter()
             tr = train(ds, tmp / "run", make_config("vt-wam-bias", args.size, text_encoder="learned"),
                        EncoderSpec("pixels", side=16), TrainOptions(steps=args.train_steps, batch=16, lr=1e-3,
-                                                                    device=args.device, save_every=args.train_steps))
+                                                                    device=args.device, save_every=args.train_steps,
+                                                                    seed=args.seed))
             run = tmp / "run"
             print(f"trained vt-wam-bias-{args.size} ({tr.parameters:,} parameters) for {args.train_steps} steps in "
                   f"{time.perf_counter() - t0:.0f} s, final loss {tr.losses['total']:.3f}")
