@@ -46,6 +46,8 @@ def main() -> None:
     import torch
 
     from tactool.dataset.reader import info
+    from tactool.model.calibrate import calibrate
+    from tactool.model.data import split_episodes
     from tactool.model.evaluate import ADAPTIVE_THRESHOLD, EvalOptions, evaluate
 
     tmp = Path(tempfile.mkdtemp(prefix="tactool-bench-cache-"))
@@ -75,10 +77,11 @@ def main() -> None:
         assert ds is not None
         t0 = time.perf_counter()
         split = "calib" if "calib" in (info(ds).get("splits") or {}) else "train"
-        chosen, tried = calibrate(run, ds, args.device, split)
+        cal = calibrate(run, ds, split_episodes(ds, split), device=args.device)
+        chosen = cal.chosen
         print(f"calibrated on the {split} episodes in {time.perf_counter() - t0:.0f} s: {chosen} "
-              f"({len(tried)} schedules tried; best of each size: " + ", ".join(
-                  f"{spec} {err:+.1%}" for spec, err in _best_per_size(tried)) + ")")
+              f"({len(cal.tried)} schedules tried; best of each size: " + ", ".join(
+                  f"{spec} {err:+.1%}" for spec, err in cal.best_per_size()) + ")")
         res = evaluate(run, ds, None, EvalOptions(every=3, latency_samples=args.latency_samples, device=args.device,
                                                   caches=("none", "paper", "adaptive", chosen)))
         none = res["results"]["none"]
@@ -104,55 +107,6 @@ def main() -> None:
             print(f"kept in {args.keep}: --run {args.keep / 'run'} --dataset {args.keep / 'ds'}")
         else:
             shutil.rmtree(tmp, ignore_errors=True)
-
-
-def calibrate(run: Path, dataset: Path, device: str, split: str,
-              tolerance: float = 0.05) -> tuple[str, list[tuple[str, float]]]:
-    """The cache schedule with the fewest full calls whose action MSE on contexts of the `split` episodes
-    stays within `tolerance` of the uncached sampler (ties: the smaller error); every schedule tried."""
-    import itertools
-
-    from torch.utils.data import default_collate
-
-    from tactool.model import checkpoint as ck
-    from tactool.model.data import WamDataset, split_episodes
-    from tactool.model.evaluate import action_errors, load_eval_data, make_cache, predict_batch
-    from tactool.model.sample import SampleOptions
-
-    r = ck.open_run(run)
-    data = load_eval_data(r, dataset, split_episodes(dataset, split), device)
-    model = ck.load_model(r, device)
-    ds = WamDataset(data, r.model_config.horizon)
-    picks = list(range(0, len(ds), 6))[:96]
-    batch = default_collate([ds[i] for i in picks])
-    true, mask = data.norm.unaction(batch["action"].numpy()), batch["action_mask"].numpy()
-
-    def mse(spec: str) -> float:
-        y = predict_batch(model, batch, SampleOptions(), make_cache(spec), 0, device)
-        return float(action_errors(data.norm.unaction(y.action.cpu().numpy()), true, mask,
-                                   data.action_names)["action_mse"])
-
-    base = mse("none")
-    tried: list[tuple[str, float]] = []
-    calls = SampleOptions().calls
-    for k in (2, 3):
-        for rest in itertools.combinations(range(2, calls + 1), k - 1):
-            for kind in ("fixed", "taylor"):
-                spec = f"{kind}:" + "/".join(map(str, (1, *rest)))
-                tried.append((spec, mse(spec) / base - 1))
-        ok = [t for t in tried if t[0].count("/") == k - 1 and t[1] <= tolerance]
-        if ok:
-            return min(ok, key=lambda t: t[1])[0], tried
-    return min(tried, key=lambda t: t[1])[0], tried
-
-
-def _best_per_size(tried: list[tuple[str, float]]) -> list[tuple[str, float]]:
-    best: dict[int, tuple[str, float]] = {}
-    for spec, err in tried:
-        k = spec.count("/") + 1
-        if k not in best or err < best[k][1]:
-            best[k] = (spec, err)
-    return [best[k] for k in sorted(best)]
 
 
 def _random_weights_latency(run: Path, size: str, device: str, n: int, caches: tuple[str, ...]) -> None:

@@ -17,9 +17,10 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import default_collate
 
 from tactool.model import checkpoint as ck
+from tactool.model.calibrate import calibrate
 from tactool.model.config import make_config
 from tactool.model.data import WamDataset
-from tactool.model.evaluate import EvalOptions, evaluate, load_eval_data
+from tactool.model.evaluate import EvalOptions, evaluate, load_eval_data, make_cache
 from tactool.model.policy import ObservationError, TactilePolicy
 from tactool.model.sample import SampleOptions, StepCache, karras_sigmas, noise_like, sample
 from tactool.model.train import EncoderSpec, TrainOptions, to_model, train
@@ -203,6 +204,30 @@ def test_policy_validates_observations(run: Path) -> None:
             policy.predict(bad)
 
 
+def _direct_mse(model: Any, data: Any, ds: WamDataset, picks: list[int], batch: int, opts: SampleOptions,
+                cache: Any) -> tuple[float, float]:
+    """Action MSE over the chunk and at step 1 of the samples at `picks`, computed here from the samples: batches
+    of `batch`, the batch at b0 drawn with seed opts.seed + b0, the rotation as the rotation error's vector."""
+    num = den = 0.0
+    step1: list[float] = []
+    for b0 in range(0, len(picks), batch):
+        bt = default_collate([ds[i] for i in picks[b0:b0 + batch]])
+        _, ctx, _ = to_model(bt, "cpu")
+        y = sample(model, ctx, opts, cache(), noise_like(model, len(ctx.state),
+                                                         torch.Generator().manual_seed(opts.seed + b0)))
+        pred = data.norm.unaction(y.action.numpy()).astype(np.float64)
+        true = data.norm.unaction(bt["action"].numpy()).astype(np.float64)
+        sq = (pred - true) ** 2
+        rot_err = Rotation.from_rotvec(true[..., 3:6].reshape(-1, 3)).inv() * Rotation.from_rotvec(
+            pred[..., 3:6].reshape(-1, 3))
+        sq[..., 3:6] = (rot_err.as_rotvec() ** 2).reshape(sq[..., 3:6].shape)
+        m = bt["action_mask"].numpy()
+        num += float((sq * m[..., None]).sum())
+        den += float(m.sum()) * 7
+        step1.extend(sq[:, 0].mean(axis=1).tolist())
+    return num / den, float(np.mean(step1))
+
+
 def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> None:
     res = evaluate(run, small_dataset, [2], EvalOptions(every=10, batch=4, latency_samples=1,
                                                         sample=SampleOptions(steps=3, seed=5)))
@@ -213,31 +238,54 @@ def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> No
     picks = list(range(0, len(ds), 10))
     assert res["samples"] == len(picks) and res["episodes"] == [2] and res["episode_source"] == "given"
 
-    num = den = 0.0
-    step1: list[float] = []
-    for b0 in range(0, len(picks), 4):
-        bt = default_collate([ds[i] for i in picks[b0:b0 + 4]])
-        _, ctx, _ = to_model(bt, "cpu")
-        y = sample(model, ctx, SampleOptions(steps=3, seed=5), StepCache(),
-                   noise_like(model, len(ctx.state), torch.Generator().manual_seed(5 + b0)))
-        pred = data.norm.unaction(y.action.numpy()).astype(np.float64)
-        true = data.norm.unaction(bt["action"].numpy()).astype(np.float64)
-        sq = (pred - true) ** 2  # the rotation part as the rotation error's rotation vector
-        rot_err = Rotation.from_rotvec(true[..., 3:6].reshape(-1, 3)).inv() * Rotation.from_rotvec(
-            pred[..., 3:6].reshape(-1, 3))
-        sq[..., 3:6] = (rot_err.as_rotvec() ** 2).reshape(sq[..., 3:6].shape)
-        m = bt["action_mask"].numpy()
-        num += float((sq * m[..., None]).sum())
-        den += float(m.sum()) * 7
-        step1.extend(sq[:, 0].mean(axis=1).tolist())
-    direct = num / den
+    direct, step1 = _direct_mse(model, data, ds, picks, 4, SampleOptions(steps=3, seed=5), StepCache)
     got = res["results"]["none"]
     assert got["action_mse"] == pytest.approx(direct, rel=1e-4)
-    assert got["action_mse_step1"] == pytest.approx(float(np.mean(step1)), rel=1e-4)
+    assert got["action_mse_step1"] == pytest.approx(step1, rel=1e-4)
     assert set(got["action_mse_per_dim"]) == set(data.action_names)
     assert res["results"]["paper"]["block_runs_per_chunk"] == 2 and got["block_runs_per_chunk"] == 3
     assert got["latency_ms"] > 0 and set(got["future_latent_mse"]) == {"image", "tactile", "state"}
     assert set(got["action_mse_by_phase"]) <= {"approach", "contact", "release"} and got["action_mse_by_phase"]
+
+
+def test_calibrated_cache_is_the_fewest_full_calls_within_tolerance(run: Path, small_dataset: Path) -> None:
+    opts = SampleOptions(steps=4, seed=3)  # 4 denoiser calls: call 1 full, then 1 or 2 of calls 2..4
+    cal = calibrate(run, small_dataset, [2, 3], tolerance=0.05, every=7, sample=opts)
+    two = [f"{kind}:1/{c}" for c in (2, 3, 4) for kind in ("fixed", "taylor")]
+    three = [f"{kind}:1/{a}/{b}" for a, b in ((2, 3), (2, 4), (3, 4)) for kind in ("fixed", "taylor")]
+    specs = [spec for spec, _ in cal.tried]
+    within = [t for t in cal.tried[:6] if t[1] <= 0.05]
+    assert specs == (two if within else two + three)
+    ok = within or [t for t in cal.tried[6:] if t[1] <= 0.05]
+    assert cal.met == bool(ok)
+    assert cal.chosen == min(ok or cal.tried, key=lambda t: t[1])[0]
+    assert cal.episodes == [2, 3] and cal.best_per_size()[0] == min(cal.tried[:6], key=lambda t: t[1])
+
+    # the errors, computed here on the same contexts (every 7th, one batch)
+    r = ck.open_run(run)
+    model, data = ck.load_model(r), load_eval_data(r, small_dataset, [2, 3])
+    ds = WamDataset(data, r.model_config.horizon)
+    picks = list(range(0, len(ds), 7))
+    assert cal.contexts == len(picks)
+    base = _direct_mse(model, data, ds, picks, len(picks), opts, StepCache)[0]
+    assert cal.base_mse == pytest.approx(base, rel=1e-4)
+    mse = _direct_mse(model, data, ds, picks, len(picks), opts, lambda: make_cache(cal.chosen))[0]
+    assert dict(cal.tried)[cal.chosen] == pytest.approx(mse / base - 1, rel=1e-3, abs=1e-6)
+
+    # from the command line: a loose tolerance stops at two full calls; no calibration episodes is refused
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "tactool", "calibrate-cache", str(run), str(small_dataset),
+                               *args], capture_output=True, text=True, check=False)
+
+    p = cli("--episodes", "2,3", "--steps", "4", "--seed", "3", "--every", "7", "--tolerance", "1000", "--json",
+            "--quiet")
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    assert list(got["tried"]) == two and got["met"] and got["episodes"] == [2, 3]
+    assert got["chosen"] == min(cal.tried[:6], key=lambda t: t[1])[0]
+    assert got["tried"] == pytest.approx(dict(cal.tried[:6]), rel=1e-6)
+    p = cli("--steps", "2")
+    assert p.returncode == 1 and "no `calib` split" in p.stderr and "--episodes" in p.stderr, p.stderr
 
 
 def test_infer_and_view_predictions_cli(run: Path, small_dataset: Path, tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""`tactool infer` and `tactool eval`: open-loop predictions and errors of a trained run on a dataset."""
+"""`tactool infer`, `tactool eval` and `tactool calibrate-cache`: open-loop predictions and errors of a trained run
+on a dataset, and the cache schedule they allow."""
 
 from __future__ import annotations
 
@@ -110,3 +111,56 @@ def evaluate(
                       f"future latents " + ", ".join(f"{k} {v:.3g}" for k, v in lat.items())
                       + f", {r['latency_ms']:.1f} ms/chunk, {r['block_runs_per_chunk']} of "
                       f"{r['denoiser_calls_per_chunk']} calls ran the blocks")
+
+
+def calibrate_cache(
+    run: Path = typer.Argument(..., help="A run folder of `tactool train`."),
+    dataset: Path = typer.Argument(..., help="A dataset with the schema the run was trained on."),
+    episodes: str | None = typer.Option(None, "--episodes", help="Comma-separated calibration episodes, which "
+                                        "the run did not train on (default: the dataset's `calib` split)."),
+    tolerance: float = typer.Option(0.05, "--tolerance", min=0.0, help="Largest relative rise of the action MSE."),
+    max_full: int = typer.Option(3, "--max-full", min=2, help="Most full denoiser calls to try."),
+    every: int = typer.Option(6, "--every", min=1, help="Use every N-th frame as a context."),
+    contexts: int = typer.Option(96, "--contexts", min=1, help="Most contexts (one batch)."),
+    steps: int = typer.Option(10, "--steps", min=1),
+    sampler: str = typer.Option("euler", "--sampler", help="euler | heun"),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("auto", "--device"),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    quiet: bool = typer.Option(False, "--quiet", "-q"),
+) -> None:
+    """Choose the diffusion-step cache schedule of a run: the fewest full denoiser calls (call 1 always full,
+    the residual reused or extrapolated at the others) whose open-loop action MSE on calibration episodes
+    stays within --tolerance of the uncached sampler. Use the result with `--cache` of infer and eval, or
+    `TactilePolicy.from_run(RUN, cache=make_cache(SPEC))`. Exits 1 when no schedule is within the tolerance
+    (the best one tried is still reported).
+
+    Examples:
+
+      tactool calibrate-cache runs/peel datasets/peel --episodes 40,41,42
+
+      tactool calibrate-cache runs/peel datasets/peel --tolerance 0.02 --max-full 4 --json
+    """
+    from tactool.model.calibrate import calibrate
+
+    try:
+        eps = [int(e) for e in episodes.split(",")] if episodes else None
+        sample = _sample_options(steps, sampler, seed)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
+    with progress_bar(quiet or as_json) as bar:
+        task = bar.add_task("calibrate", total=None)
+        cal = calibrate(run, dataset, eps, tolerance=tolerance, max_full=max_full, every=every, contexts=contexts,
+                        sample=sample, device=device, progress=lambda d, t: bar.update(task, completed=d, total=t))
+    if as_json:
+        print_json({"run": str(run), "dataset": str(dataset), "chosen": cal.chosen, "met": cal.met,
+                    "tolerance": cal.tolerance, "episodes": cal.episodes, "contexts": cal.contexts,
+                    "base_action_mse": cal.base_mse, "best_per_size": dict(cal.best_per_size()),
+                    "tried": dict(cal.tried)})
+    else:
+        best = ", ".join(f"{spec} {change:+.1%}" for spec, change in cal.best_per_size())
+        console.print(f"{cal.contexts} contexts of episodes {cal.episodes}: action MSE {cal.base_mse:.4g} without "
+                      f"cache; best of each size: {best}")
+        console.print(f"{'within' if cal.met else 'none within'} {cal.tolerance:+.1%}: --cache {cal.chosen}")
+    if not cal.met:
+        raise typer.Exit(1)
