@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.record.drivers.base import ticks
 from tactool.record.drivers.robot import Robot
 from tactool.synth.stream import TOPIC_JOY, TOPIC_TWIST, V_MAX, W_MAX, Record
 
@@ -29,7 +30,7 @@ class Teleop:
                  rate: float = 30.0, open_width: float = 0.08, close_width: float = 0.0, stale_s: float = 0.5) -> None:
         self.robot, self.warn = robot, warn
         self.scale = np.array([v_max] * 3 + [w_max] * 3)
-        self.period = 1.0 / rate
+        self.rate = rate
         self.widths = (close_width, open_width)
         self.stale_s = stale_s
         self._axes: npt.NDArray[np.float64] = np.zeros(6)
@@ -74,9 +75,7 @@ class Teleop:
         self._thread.start()
 
     def _loop(self, stop: threading.Event) -> None:
-        due = time.monotonic()
-        while not stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + self.period, time.monotonic() - self.period)
+        for _ in ticks(self.rate, stop):
             twist, gripper = self.command()
             try:
                 self.robot.command(twist, gripper)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -83,6 +83,16 @@ def import_or_fail(module: str, device: str, extra: str) -> Any:
     except (ImportError, OSError) as err:  # the package is there but a system library it loads is not
         raise DeviceError(device, f"the Python package {module!r} is installed but cannot load a system library "
                           f"({err}); install that library with the system's package manager") from err
+
+
+def ticks(rate_hz: float, stop: threading.Event) -> Iterator[None]:
+    """Once per 1/rate_hz on a fixed grid until `stop` is set; after a stall the grid moves on rather than
+    catching up in a burst."""
+    period = 1.0 / rate_hz
+    due = time.monotonic()
+    while not stop.wait(max(0.0, due - time.monotonic())):
+        due = max(due + period, time.monotonic() - period)
+        yield
 
 
 @dataclass(frozen=True)

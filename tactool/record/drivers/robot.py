@@ -26,7 +26,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail
+from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail, ticks
 from tactool.synth.rosmsg import FRANKA, JOINT_STATE
 from tactool.synth.stream import (
     ARM_JOINTS,
@@ -404,13 +404,10 @@ class RobotDriver:
         self.robot.connect()
 
     def run(self, emit: Emit, stop: threading.Event, clock: Clock) -> None:
-        period = 1.0 / self.rate
         seq = 0
         offset_ns: int | None = None
         prev: RobotState | None = None
-        due = time.monotonic()
-        while not stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic() - period)
+        for _ in ticks(self.rate, stop):
             st = self.robot.state()
             log_ns = clock.now_ns()
             if prev is not None and st.time_s == prev.time_s:

@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import inspect
 import threading
-import time
 from typing import Any
 
 import numpy as np
 
-from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail
+from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail, ticks
 from tactool.synth.rosmsg import JOY, TWIST
 from tactool.synth.stream import SPACENAV_HZ, TOPIC_JOY, TOPIC_TWIST, Record
 
@@ -91,13 +90,10 @@ class SpaceMouseDriver:
     def run(self, emit: Emit, stop: threading.Event, clock: Clock) -> None:
         if self._dev is None:
             raise DeviceError(self.name, "run() before open()")
-        period = 1.0 / self.rate
         last_axes: np.ndarray | None = None
         last_buttons: np.ndarray | None = None
         n_twist = n_joy = 0
-        due = time.monotonic()
-        while not stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic() - period)
+        for _ in ticks(self.rate, stop):
             try:
                 _, axes, buttons = self._read()
             except Exception as err:  # easyhid raises HIDException / OSError when the puck is unplugged

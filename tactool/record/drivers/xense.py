@@ -22,7 +22,6 @@ clock they count from), or the receive time where the SDK gives no time stamp.
 from __future__ import annotations
 
 import threading
-import time
 from typing import Any
 
 import numpy as np
@@ -36,6 +35,7 @@ from tactool.record.drivers.base import (
     Emit,
     StreamSpec,
     import_or_fail,
+    ticks,
 )
 from tactool.synth.rosmsg import IMAGE
 from tactool.synth.stream import Record
@@ -92,13 +92,10 @@ class XenseDriver:
             raise DeviceError(self.name, "run() before open()")
         out = self._sdk.OutputType
         topic, frame_id = IMAGE_TOPICS[self.role], FRAME_IDS[self.role]
-        period = 1.0 / self.rate
         seq = 0
         offset_ns: int | None = None
         last_stamp: float | None = None
-        due = time.monotonic()
-        while not stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic() - period)  # a fixed grid; no catch-up burst after a stall
+        for _ in ticks(self.rate, stop):
             try:
                 image, stamp = self._sensor.selectSensorInfo(out.Rectify, out.TimeStamp)
             except Exception as err:
