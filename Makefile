@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tactool-installed
 
-.PHONY: venv demo test lint typecheck unit system bench fuzz clean
+.PHONY: venv demo test lint typecheck unit slow suite system bench fuzz clean
 
 venv: $(STAMP)
 
@@ -18,7 +18,7 @@ demo: venv
 	$(BIN)/tactool demo --out tactool-demo
 
 lint: venv
-	$(BIN)/ruff check tactool tests benchmarks cli.py
+	$(BIN)/ruff check .
 
 typecheck: venv
 	$(BIN)/mypy
@@ -29,10 +29,20 @@ system:
 	@bash scripts/ensure-apt chromium "command -v chromium || command -v chromium-browser" "the report screenshot test"
 	@bash scripts/ensure-apt libusb-1.0-0 "ldconfig -p | grep -q libusb-1.0.so.0" "the RealSense driver tests"
 
-unit: venv system
-	HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q --durations=15
+# The tests in three tiers: `unit` the fast ones (not marked slow), `slow` only those marked slow, `suite` all
+# of them in one run, which is what `make test` and CI run. --durations prints the slowest tests.
+PYTEST := HF_HUB_OFFLINE=1 $(BIN)/python -m pytest -q --durations=15
 
-test: lint typecheck unit
+unit: venv system
+	$(PYTEST) -m "not slow"
+
+slow: venv system
+	$(PYTEST) -m slow
+
+suite: venv system
+	$(PYTEST)
+
+test: lint typecheck suite
 
 # Nightly-style fuzzing of the decoders (over 10,000 generated messages; `make unit` runs a quick subset).
 fuzz: venv

@@ -45,9 +45,9 @@ def main() -> None:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
 
+    from tactool.dataset.meta import split_episodes
     from tactool.dataset.reader import info
-    from tactool.model.calibrate import calibrate
-    from tactool.model.data import split_episodes
+    from tactool.model.cache_schedule import calibrate
     from tactool.model.evaluate import ADAPTIVE_THRESHOLD, EvalOptions, evaluate
 
     tmp = Path(tempfile.mkdtemp(prefix="tactool-bench-cache-"))

@@ -46,7 +46,7 @@ elif mode == "encode":
     from tactool.ingest import build_episode, iter_frames
     from tactool.mapping import resolve
     from tactool.sources import open_log
-    from tactool.sync import SyncSettings
+    from tactool.core.sync import SyncSettings
     with open_log(log) as src:
         ep = build_episode(src, resolve(src.topics(), log, None).to_dict(), "bench", SyncSettings())
         frames = list(iter_frames(src, ep))
@@ -82,9 +82,9 @@ else:
                                         CONTACT_RHO, CONTACT_GATE)
     from tactool.ingest import build_episode, iter_frames
     from tactool.mapping import resolve
-    from tactool.roles import FEATURE_KEY
+    from tactool.core.roles import FEATURE_KEY
     from tactool.sources import open_log
-    from tactool.sync import SyncSettings
+    from tactool.core.sync import SyncSettings
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     with open_log(log) as src:
         mp = resolve(src.topics(), log, None)

@@ -51,10 +51,10 @@ def main() -> None:
         torch.manual_seed(0)
         rng = np.random.default_rng(0)
         frames = rng.integers(0, 256, (args.frames, 700, 400, 3), dtype=np.uint8)  # a real tactile view's size
-        AutoencoderKLWan().save_pretrained(tmp / "wan")  # the Wan 2.1 VAE's architecture (its defaults)
+        AutoencoderKLWan().save_pretrained(tmp / "wan")  # type: ignore[attr-defined]  # the Wan 2.1 VAE's architecture (its defaults)
         AutoencoderKL(block_out_channels=(128, 256, 512, 512), latent_channels=4,
                       down_block_types=("DownEncoderBlock2D",) * 4, up_block_types=("UpDecoderBlock2D",) * 4,
-                      layers_per_block=2).save_pretrained(tmp / "kl")  # Stable Diffusion's VAE
+                      layers_per_block=2).save_pretrained(tmp / "kl")  # type: ignore[attr-defined]  # Stable Diffusion's VAE
         logs = write_logs(tmp / "logs", SynthConfig(format="mcap", episodes=3, seconds=4.0, scale=0.25, seed=1))
         root = convert(logs, tmp / "ds", ConvertOptions()).out
         assert root is not None

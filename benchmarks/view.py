@@ -69,7 +69,7 @@ def timed(mod, name, stage):
             stages[stage] = stages.get(stage, 0.0) + time.perf_counter() - t
     setattr(mod, name, wrapper)
 if mode == "tactool":
-    import tactool.dataset.frames, tactool.dataset.phases, tactool.dataset.reader, tactool.stats.datasetstats
+    import tactool.dataset.frames, tactool.dataset.phasefile, tactool.dataset.reader, tactool.stats.datasetstats
     import tactool.viz.content as content, tactool.viz.session as session
     timed(content, "episode_mp4", "remux videos")
     timed(content, "diff_images", "tactile decode + diff JPEGs (per thread)")

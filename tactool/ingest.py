@@ -11,13 +11,10 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool import decode
-from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
-from tactool.episode import STATE_NAMES, Episode, ImagePlan
-from tactool.errors import DecodeError, SourceError, SyncError
-from tactool.kinematics import panda_fk
-from tactool.roles import IMAGE_ROLES
-from tactool.sources.base import LogSource
-from tactool.sync import (
+from tactool.core.episode import STATE_NAMES, Episode, ImagePlan
+from tactool.core.kinematics import panda_fk, rotation_from_matrix
+from tactool.core.roles import IMAGE_ROLES
+from tactool.core.sync import (
     SyncSettings,
     choose_times,
     hold,
@@ -25,9 +22,11 @@ from tactool.sync import (
     interpolate_rotations,
     make_grid,
     nearest,
-    quat_from_matrix,
-    rotvec_from_quat,
+    unwrapped_rotvecs,
 )
+from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
+from tactool.errors import DecodeError, SourceError, SyncError
+from tactool.sources.base import LogSource
 
 ActionMode = Literal["ee-next", "joint-next", "spacemouse"]
 ACTION_MODES: tuple[str, ...] = ("ee-next", "joint-next", "spacemouse")
@@ -202,8 +201,7 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
 
     q_g = interpolate(r_times, q, grid)
     pos_g = interpolate(r_times, ee[:, :3, 3], grid)
-    quats = np.stack([quat_from_matrix(t[:3, :3]) for t in ee])
-    rot_g = rotvec_from_quat(interpolate_rotations(r_times, quats, grid))
+    rot_g = unwrapped_rotvecs(interpolate_rotations(r_times, rotation_from_matrix(ee[:, :3, :3]), grid))
     width_g = _gripper_width(src.path, streams.get("gripper"), streams[robot_role], settings, grid, notes)
     state = np.concatenate([q_g, width_g[:, None], pos_g, rot_g], axis=1).astype(np.float32)
 

@@ -17,10 +17,9 @@ from typing import Any
 
 import yaml
 
-import tactool
+from tactool.core.roles import ALL_ROLES, IMAGE_ROLES
 from tactool.decode import is_image_type, lowdim_kind
 from tactool.errors import MappingError
-from tactool.roles import ALL_ROLES, IMAGE_ROLES
 from tactool.sources.base import TopicInfo
 
 FILE_KEYS = ("version", "task", "roles", "unmapped", "candidates")
@@ -274,11 +273,6 @@ def suggest(topics: list[TopicInfo], path: Path) -> dict[str, Any]:
     return out
 
 
-def schema_path() -> Path:
-    root = Path(tactool.__file__).parents[1] / "schemas" / "mapping.schema.json"
-    return root if root.is_file() else Path(tactool.__file__).parent / "schemas" / "mapping.schema.json"
-
-
 def load_mapping_file(path: Path) -> dict[str, Any]:
     """Read and validate a YAML/JSON mapping file. The result carries its path under "__file__"."""
     path = Path(path)
@@ -298,8 +292,9 @@ def load_mapping_file(path: Path) -> dict[str, Any]:
     if not problems:
         import jsonschema
 
-        schema = json.loads(schema_path().read_text())
-        validator = jsonschema.Draft202012Validator(schema)
+        from tactool.schemas import load as load_schema
+
+        validator = jsonschema.Draft202012Validator(load_schema("mapping"))
         for issue in sorted(validator.iter_errors(data), key=lambda e: [str(p) for p in e.absolute_path]):
             where = ".".join(str(p) for p in issue.absolute_path) or "(top level)"
             problems.append(f"{where}: {issue.message}")

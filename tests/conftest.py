@@ -1,4 +1,4 @@
-"""Shared test setup: offline hub, and the location of the optional real third-party data."""
+"""Shared test setup: offline hub, the optional real third-party data, the shared synthetic datasets."""
 
 from __future__ import annotations
 
@@ -7,11 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers import REFDATA
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
-
-SHARED = Path(os.environ.get("TACTOOL_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-REFDATA = SHARED / "refdata"
 
 
 @pytest.fixture

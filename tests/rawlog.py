@@ -9,6 +9,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from tests.helpers import imread
+
 TAC = {"left": "/xense/left/rectify", "right": "/xense/right/rectify"}
 FRANKA = "/franka_state_controller/franka_states"
 
@@ -51,8 +53,8 @@ def read(path: Path, fmt: str) -> dict[str, list[tuple[int, Any]]]:
         from mcap.reader import make_reader
         from mcap_ros2.decoder import DecoderFactory
 
-        with path.open("rb") as f:
-            for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+        with path.open("rb") as stream:
+            for _s, ch, _m, msg in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
                     topics=list(want)):
                 out[ch.topic].append((_stamp(msg), want[ch.topic](msg)))
     elif fmt == "folder":
@@ -62,7 +64,7 @@ def read(path: Path, fmt: str) -> dict[str, list[tuple[int, Any]]]:
             ts = pd.read_csv(path / f"tactile_{side}" / "timestamps.csv")
             files = sorted(p for p in (path / f"tactile_{side}").iterdir() if p.suffix in (".png", ".jpg"))
             for hdr, f in zip(ts["header_ns"], files, strict=True):
-                out[topic].append((int(hdr), cv2.cvtColor(cv2.imread(str(f)), cv2.COLOR_BGR2RGB)))
+                out[topic].append((int(hdr), cv2.cvtColor(imread(f), cv2.COLOR_BGR2RGB)))
         rs = pd.read_parquet(path / "robot_state.parquet")
         qcols = [f"q_{i}" for i in range(1, 8)]
         tcol = "header_ns" if "header_ns" in rs.columns else "timestamp_ns"

@@ -11,6 +11,12 @@ B, H, N, D = 3, 2, 37, 16
 BIASED = [b for b in BACKENDS if b not in ("eager", "none")]
 
 
+def _slow_flex(backends: list[str]) -> list[object]:
+    """The backends as parameters, flex marked slow: it compiles its kernels on first use (half a minute to
+    over a minute on a CPU)."""
+    return [pytest.param(b, marks=pytest.mark.slow) if b == "flex" else b for b in backends]
+
+
 def _inputs(seed: int, n: int = N, d: int = D) -> tuple[torch.Tensor, ...]:
     """q, k, v (requiring grad), a mask whose rows are random / all tactile / no tactile, a gate per sample."""
     gen = torch.Generator().manual_seed(seed)
@@ -45,7 +51,7 @@ def _assert_matches_eager(backend: str, seed: int, n: int, d: int) -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("backend", BACKENDS[1:])
+@pytest.mark.parametrize("backend", _slow_flex(list(BACKENDS[1:])))
 def test_backend_matches_eager(backend: str, seed: int) -> None:
     _assert_matches_eager(backend, seed, N, D)
 
@@ -79,7 +85,7 @@ def test_casa_bias_entries() -> None:
     assert casa_bias(tactile, gate, 2.0, torch.bfloat16).dtype == torch.bfloat16
 
 
-@pytest.mark.parametrize("backend", ["eager", "dense", "flashbias", "flex"])
+@pytest.mark.parametrize("backend", _slow_flex(["eager", "dense", "flashbias", "flex"]))
 def test_bias_moves_only_non_tactile_queries_onto_tactile_keys(backend: str) -> None:
     q, k, v, tactile, gate = _inputs(4)
     # v's first channel marks tactile keys, so that channel of the output is each query's attention mass on them

@@ -9,8 +9,6 @@ import dataclasses
 import json
 import shutil
 import struct
-import subprocess
-import sys
 import zlib
 from collections.abc import Callable
 from pathlib import Path
@@ -22,9 +20,10 @@ import pandas as pd
 import pytest
 import yaml
 
+from tactool.core.episode import STATE_NAMES
 from tactool.dataset.lerobot_compat import open_dataset
-from tactool.episode import STATE_NAMES
 from tactool.synth import SynthConfig, write_logs
+from tests.helpers import imread, run_tactool
 
 
 def _png_header(width: int, height: int) -> bytes:
@@ -43,7 +42,7 @@ def _nan_state(ep: Path) -> None:
 
 def _size_change(ep: Path) -> None:
     f = ep / "tactile_left" / "000010.png"
-    img = cv2.imread(str(f))
+    img = imread(f)
     cv2.imwrite(str(f), cv2.resize(img, (img.shape[1] * 2, img.shape[0])))
 
 
@@ -172,8 +171,7 @@ def _convert_rejecting(root: Path, bad: dict[str, Path], parts: dict[str, list[s
                        ) -> tuple[dict[str, Any], dict[Path, str]]:
     """One `tactool convert` over root/logs into root/ds: exit 1, no traceback, each bad log rejected in one
     line that names it and holds its parts."""
-    p = subprocess.run([sys.executable, "-m", "tactool", "convert", str(root / "logs"), "--out", str(root / "ds"),
-                        "--json", "--quiet"], capture_output=True, text=True, check=False)
+    p = run_tactool("convert", str(root / "logs"), "--out", str(root / "ds"), "--json", "--quiet")
     assert p.returncode == 1, p.stderr
     assert "Traceback" not in p.stderr
     res = json.loads(p.stdout)
@@ -187,6 +185,7 @@ def _convert_rejecting(root: Path, bad: dict[str, Path], parts: dict[str, list[s
     return res, rejected
 
 
+@pytest.mark.slow
 def test_each_bad_log_is_rejected_in_one_line(corpus: tuple[Path, dict[str, Path], list[Path]]) -> None:
     root, bad, good = corpus
     out = root / "ds"
@@ -328,7 +327,8 @@ def _tactile_encoding(first: int, encoding: str) -> Maker:
                 data = msg.data
                 if channel.topic == "/xense/left/rectify":
                     if k >= first:
-                        img = dataclasses.replace(ts.deserialize_cdr(data, schema.name), encoding=encoding)
+                        image: Any = ts.deserialize_cdr(data, schema.name)  # a dataclass of the message type
+                        img = dataclasses.replace(image, encoding=encoding)
                         data = bytes(ts.serialize_cdr(img, schema.name))
                     k += 1
                 w.add_message(channels[channel.id], log_time=msg.log_time, data=data,
@@ -384,6 +384,7 @@ def containers(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str
     return root, bad, good
 
 
+@pytest.mark.slow
 def test_each_broken_container_is_rejected_in_one_line(
         containers: tuple[Path, dict[str, Path], list[Path]]) -> None:
     root, bad, good = containers
@@ -404,13 +405,13 @@ def test_each_broken_container_is_rejected_in_one_line(
     assert not list(root.glob(".*tactool-partial"))
 
 
+@pytest.mark.slow
 def test_all_bad_exits_nonzero_and_writes_nothing(corpus: tuple[Path, dict[str, Path], list[Path]],
                                                   containers: tuple[Path, dict[str, Path], list[Path]],
                                                   tmp_path: Path) -> None:
     bad = [*corpus[1].values(), *containers[1].values()]
     out = tmp_path / "ds"
-    p = subprocess.run([sys.executable, "-m", "tactool", "convert", *map(str, bad), "--out", str(out), "--quiet"],
-                       capture_output=True, text=True, check=False)
+    p = run_tactool("convert", *map(str, bad), "--out", str(out), "--quiet")
     assert p.returncode == 1 and "Traceback" not in p.stderr
     assert not out.exists() and not list(tmp_path.glob(".*"))
     assert p.stderr.count("rejected ") == len(bad)
@@ -422,8 +423,8 @@ def test_invalid_mapping_file_stops_before_any_log(containers: tuple[Path, dict[
     mapping = tmp_path / "rig.yaml"
     mapping.write_text("version: 1\nrolse:\n  wrist: /camera_wrist/color/image_raw\n")
     out = tmp_path / "ds"
-    p = subprocess.run([sys.executable, "-m", "tactool", "convert", *map(str, containers[2]), "--out", str(out),
-                        "--mapping", str(mapping), "--json", "--quiet"], capture_output=True, text=True, check=False)
+    p = run_tactool("convert", *map(str, containers[2]), "--out", str(out), "--mapping", str(mapping), "--json",
+                    "--quiet")
     assert p.returncode == 1 and "Traceback" not in p.stderr
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and str(mapping) in lines[0], p.stderr

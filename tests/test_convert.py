@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import av
 import jsonschema
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ from tactool.dataset.writer import WriterOptions
 from tactool.errors import TactoolError
 from tactool.synth import FORMATS, SynthConfig, write_logs
 from tests import rawlog
+from tests.helpers import schema, video_frames
 
 STATE_KEYS = {"observation.images.third_person": "video", "observation.images.wrist": "video",
               "observation.tactile.left": "video", "observation.tactile.right": "video",
@@ -33,15 +33,7 @@ def _convert(tmp_path: Path, fmt: str, episodes: int = 2, seconds: float = 2.0, 
     return out
 
 
-def _schema(name: str) -> dict[str, object]:
-    return dict(json.loads((Path(__file__).resolve().parents[1] / "schemas" / f"{name}.schema.json").read_text()))
-
-
-def _video_frames(path: Path) -> int:
-    with av.open(str(path)) as c:
-        return sum(1 for _ in c.decode(video=0))
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", FORMATS)
 def test_round_trip(tmp_path: Path, fmt: str) -> None:
     out = _convert(tmp_path, fmt)
@@ -63,7 +55,7 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
     # every video holds exactly as many frames as its episodes have rows
     for key in ds.meta.video_keys:
         files = sorted((out / "videos" / key).rglob("*.mp4"))
-        assert sum(_video_frames(f) for f in files) == len(hf), key
+        assert sum(len(video_frames(f)) for f in files) == len(hf), key
     # last frame of each episode decodes through lerobot
     for e in range(2):
         item = ds[int(np.flatnonzero(ep_idx == e)[-1])]
@@ -100,9 +92,9 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
         assert set(np.unique(act[:, 6])) <= {0.0, 1.0}  # latched gripper command from the buttons
 
     man = json.loads((out / "meta" / "tactool" / "manifest.json").read_text())
-    jsonschema.validate(man, _schema("manifest"))
+    jsonschema.validate(man, schema("manifest"))
     for f in sorted((out / "meta" / "tactool" / "episodes").glob("*.json")):
-        jsonschema.validate(json.loads(f.read_text()), _schema("episode"))
+        jsonschema.validate(json.loads(f.read_text()), schema("episode"))
     assert [s["episode_index"] for s in man["sources"]] == [0, 1]
     assert all(len(s["sha256"]) == 64 and s["size_bytes"] > 0 for s in man["sources"])
     assert man["gate"]["params"]["m"] == 0.002
@@ -171,7 +163,7 @@ def test_proprioception_only_log(tmp_path: Path) -> None:
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from tactool.kinematics import Q_HOME, panda_fk
+    from tactool.core.kinematics import Q_HOME, panda_fk
 
     store = get_typestore(Stores.ROS1_NOETIC)
     js = store.types["sensor_msgs/msg/JointState"]
@@ -197,8 +189,8 @@ def test_proprioception_only_log(tmp_path: Path) -> None:
     st = np.asarray(ds.hf_dataset.with_format("numpy")["observation.state"], dtype=np.float64)
     meta = res.episodes[0]
     grid = meta["grid_start_ns"] + (np.arange(30, dtype=np.int64) * 1_000_000_000) // 30
-    t = np.array([x for x, _ in qs])
-    q_ref = np.stack([np.interp(grid, t, np.stack([q for _, q in qs])[:, j]) for j in range(7)], axis=1)
+    q_t = np.array([x for x, _ in qs])
+    q_ref = np.stack([np.interp(grid, q_t, np.stack([q for _, q in qs])[:, j]) for j in range(7)], axis=1)
     np.testing.assert_allclose(st[:, :7], q_ref, atol=1e-5)
     np.testing.assert_allclose(st[0, 8:11], panda_fk(q_ref[0])[:3, 3], atol=1e-5)  # pose by forward kinematics
     assert "end-effector pose from Panda forward kinematics" in meta["notes"]

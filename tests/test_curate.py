@@ -7,8 +7,6 @@ import hashlib
 import json
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +24,7 @@ from tactool.dataset.lerobot_compat import open_dataset
 from tactool.dataset.reader import episodes_table, info, read_columns
 from tactool.dataset.schema import ACTION, CONTACT_GATE, CONTACT_RHO, EPISODE_META, SPACEMOUSE
 from tactool.errors import DatasetError
+from tests.helpers import digests, run_tactool, schema
 
 runner = CliRunner()
 VIDEO_KEYS = ("observation.images.third_person", "observation.images.wrist", "observation.tactile.left",
@@ -45,16 +44,10 @@ def _json(*args: str) -> Any:
     return json.loads(_cli(*args, "--json").stdout)
 
 
-def _digests(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 def _provenance(root: Path) -> list[dict[str, Any]]:
     man = json.loads((root / "meta/tactool/manifest.json").read_text())
     jsonschema = pytest.importorskip("jsonschema")
-    schema = json.loads((Path(__file__).parents[1] / "schemas/manifest.schema.json").read_text())
-    jsonschema.validate(man, schema)
+    jsonschema.validate(man, schema("manifest"))
     return list(man["provenance"])
 
 
@@ -107,8 +100,8 @@ def idle(small_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _with_idle(src: Path, out: Path) -> Path:
-    from tactool.dataset import phases as phases_io
-    from tactool.phases import PhaseParams, compute
+    from tactool.core.phases import PhaseParams, compute
+    from tactool.dataset import phasefile as phases_io
 
     feats = info(src)["features"]
     keys = (SPACEMOUSE, ACTION, CONTACT_GATE)
@@ -131,7 +124,7 @@ def _with_idle(src: Path, out: Path) -> Path:
 
 
 def test_filter_dry_run_writes_nothing(small_dataset: Path, tmp_path: Path) -> None:
-    before = _digests(small_dataset)
+    before = digests(small_dataset)
     out = tmp_path / "never"
     lengths = [int(e["length"]) for e in episodes_table(small_dataset)]
     longest = max(lengths)
@@ -148,7 +141,7 @@ def test_filter_dry_run_writes_nothing(small_dataset: Path, tmp_path: Path) -> N
                 "--require", "spacemouse_twist")
     for row in res["episodes"]:  # synthetic mcap logs: no success labels, SpaceMouse recorded, contact in each
         assert row["keep"] == (row["task"] == one), row
-    assert not out.exists() and _digests(small_dataset) == before
+    assert not out.exists() and digests(small_dataset) == before
     assert not list(tmp_path.iterdir())
 
 
@@ -226,10 +219,10 @@ def test_filter_drops_episode_without_reencoding(small_dataset: Path, filtered: 
 
 
 def test_refusals_leave_nothing(small_dataset: Path, filtered: Path, tmp_path: Path) -> None:
-    before = _digests(filtered)
+    before = digests(filtered)
     res = _cli("filter", str(small_dataset), "--out", str(filtered), "--drop", "2", ok=False)
     assert res.exit_code != 0 and "already exists" in str(res.exception)
-    assert _digests(filtered) == before
+    assert digests(filtered) == before
     out = tmp_path / "x"
     for args, words in ((("--drop", "9"), "episode 9"), (("--episodes", "0,x"), "'x'"),
                         (("--require", "spacemose_twist"), "did you mean spacemouse_twist"),
@@ -244,12 +237,12 @@ def test_refusals_leave_nothing(small_dataset: Path, filtered: Path, tmp_path: P
     assert isinstance(res.exception, DatasetError) and "file-000.mp4" in str(res.exception)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["broken"]
     # the command line a user runs: one line on stderr, non-zero exit
-    p = subprocess.run([sys.executable, "-m", "tactool", "curate", "filter", str(small_dataset), "--out",
-                        str(filtered), "--drop", "3"], capture_output=True, text=True, check=False)
+    p = run_tactool("curate", "filter", str(small_dataset), "--out", str(filtered), "--drop", "3")
     assert p.returncode == 1 and p.stderr.startswith("error:") and "already exists" in p.stderr
     assert "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_trim_moves_spans_not_pixels(idle: Path, tmp_path: Path) -> None:
     plan = _json("trim", str(idle), "--dry-run", "--idle-seconds", "0.5", "--margin-seconds", "0.1")
     cut = {r["episode"]: (r["head"], r["tail"]) for r in plan["episodes"]}
@@ -343,7 +336,7 @@ def test_split_stratified_and_readable(small_dataset: Path, filtered: Path, tmp_
     _cli("merge", str(small_dataset), str(filtered), "--out", str(merged), "-q")
     out = tmp_path / "split"
     res = _json("split", str(merged), "--out", str(out), "--val", "0.3", "--test", "0.15", "--seed", "1")
-    from tactool.model.data import split_episodes
+    from tactool.dataset.meta import split_episodes
 
     parts = {k: split_episodes(out, k) or [] for k in ("train", "val", "test")}
     assert {k: sorted(v) for k, v in parts.items()} == res["splits"]
@@ -351,7 +344,7 @@ def test_split_stratified_and_readable(small_dataset: Path, filtered: Path, tmp_
     assert any("," in v for v in info(out)["splits"].values())  # a set that is not one range
     assert open_dataset(out).meta.total_episodes == 7
     assert _provenance(out)[-1]["op"] == "split"
-    assert _digests(merged / "data") == _digests(out / "data")  # only info.json and the manifest change
+    assert digests(merged / "data") == digests(out / "data")  # only info.json and the manifest change
 
 
 def test_merge_datasets(small_dataset: Path, filtered: Path, tmp_path: Path) -> None:
@@ -387,11 +380,11 @@ def test_merge_datasets(small_dataset: Path, filtered: Path, tmp_path: Path) -> 
 def test_label_in_place_and_csv(small_dataset: Path, tmp_path: Path) -> None:
     ds_path = tmp_path / "ds"
     shutil.copytree(small_dataset, ds_path)
-    before = _digests(ds_path)
+    before = digests(ds_path)
     res = _cli("label", str(ds_path), "--in-place", "--episode", "1", "--failure", "--note", "dropped it")
     backups = [p for p in tmp_path.iterdir() if p.name.startswith("ds.backup-")]
     assert len(backups) == 1 and str(backups[0]) in res.output.replace("\n", "")
-    assert _digests(backups[0]) == before  # the original, untouched
+    assert digests(backups[0]) == before  # the original, untouched
     rec = json.loads((ds_path / "meta/tactool/episodes/episode_000001.json").read_text())
     assert rec["success"] is False and rec["notes"][-1] == "dropped it"
     assert _provenance(ds_path)[-1]["op"] == "label"

@@ -152,7 +152,7 @@ def test_franka_state_ros1_and_ros2_names() -> None:
               o_t_ee=_column_major(T))
     for mt, msg in (("franka_msgs/FrankaState", ros1), ("franka_msgs/msg/FrankaState", ros2)):
         out = decode_lowdim(mt, msg)
-        assert isinstance(out, RobotSample)
+        assert isinstance(out, RobotSample) and out.q is not None and out.dq is not None
         np.testing.assert_allclose(out.q, q)
         np.testing.assert_allclose(out.dq, q * 2)
         assert out.ee_pose is not None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import runpy
 import shutil
@@ -15,13 +14,13 @@ import numpy.typing as npt
 import pyarrow.parquet as pq
 import pytest
 
+from tactool.core.gate import gate
 from tactool.dataset import edit
-from tactool.dataset.edit import EditResult, NewColumn, write_columns
+from tactool.dataset.edit import NewColumn, write_columns
 from tactool.dataset.lerobot_compat import open_dataset
 from tactool.dataset.schema import CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO
 from tactool.errors import DatasetError
-from tactool.gate import gate
-from tests.conftest import SHARED
+from tests.helpers import SHARED, digests, lerobot_dataset
 
 KEYS = (CONTACT_DELTA, CONTACT_RHO, CONTACT_GATE)
 FEATURES = {
@@ -50,11 +49,6 @@ def _gate_columns(lengths: dict[int, int], seed: int = 0) -> tuple[list[NewColum
     return [NewColumn(k, FEATURES[k], vals[k]) for k in KEYS], vals
 
 
-def _digests(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
-
-
 def _loaded(root: Path) -> dict[str, npt.NDArray[Any]]:
     hf = open_dataset(root).hf_dataset.with_format("numpy")
     return {k: np.asarray(hf[k]) for k in ("episode_index", "frame_index", *KEYS)}
@@ -75,18 +69,18 @@ def _check_stats_entry(entry: dict[str, Any], pooled: npt.NDArray[np.float32]) -
 
 
 def test_replace_gate_columns(small_dataset: Path, tmp_path: Path) -> None:
-    before = _digests(small_dataset)
+    before = digests(small_dataset)
     lengths = _lengths(small_dataset)
     cols, vals = _gate_columns(lengths)
     side = {"meta/tactool/manifest.json": b'{"edited": true}\n', "meta/tactool/notes/new.txt": b"fresh"}
     res = write_columns(small_dataset, tmp_path / "out", cols, sidecars=side)
     out = tmp_path / "out"
-    assert isinstance(res, EditResult) and res.out == out and res.backup is None
-    assert _digests(small_dataset) == before, "the source changed"
+    assert res.out == out and res.backup is None
+    assert digests(small_dataset) == before, "the source changed"
     assert not list(tmp_path.glob(".*tactool-partial"))
     assert {"meta/info.json", "meta/stats.json"} <= set(res.rewritten) and set(side) <= set(res.rewritten)
-    for rel, blob in side.items():
-        assert (out / rel).read_bytes() == blob
+    for name, blob in side.items():
+        assert (out / name).read_bytes() == blob
 
     _check_values(out, vals)
     # every other column of every parquet file is identical, in the same order and row groups
@@ -172,37 +166,30 @@ def test_rewriting_the_stored_values_reproduces_lerobots_files(small_dataset: Pa
 
 def _foreign_dataset(root: Path) -> Path:
     """A dataset lerobot writes by itself: no contact features, a video, an image and a state."""
-    from tactool.dataset import lerobot_compat
-
-    lerobot_compat.quiet_encoders()
     features = {
         "observation.images.cam": {"dtype": "video", "shape": (64, 64, 3), "names": ["height", "width", "channels"]},
         "observation.tactile.left": {"dtype": "image", "shape": (16, 16, 3),
                                      "names": ["height", "width", "channels"]},
         "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
     }
-    cls = lerobot_compat.dataset_class()
-    ds = cls.create(repo_id="local/foreign", fps=30, features=features, root=root, robot_type="other",
-                    use_videos=True, video_backend=lerobot_compat.video_backend(), image_writer_threads=0)
     rng = np.random.default_rng(3)
-    for n in (10, 12):
-        for i in range(n):
-            ds.add_frame({"observation.images.cam": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
-                          "observation.tactile.left": rng.integers(0, 256, (16, 16, 3), dtype=np.uint8),
-                          "observation.state": np.full(3, i, dtype=np.float32), "task": "poke"})
-        ds.save_episode()
-    ds.finalize()
-    return root
+
+    def frame(i: int) -> dict[str, Any]:
+        return {"observation.images.cam": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8),
+                "observation.tactile.left": rng.integers(0, 256, (16, 16, 3), dtype=np.uint8),
+                "observation.state": np.full(3, i, dtype=np.float32), "task": "poke"}
+
+    return lerobot_dataset(root, features, (10, 12), frame, repo_id="local/foreign", fps=30, use_videos=True)
 
 
 def test_foreign_dataset_gets_the_gate_columns(tmp_path: Path) -> None:
     src = _foreign_dataset(tmp_path / "foreign")
-    before = _digests(src)
+    before = digests(src)
     lengths = _lengths(src)
     assert lengths == {0: 10, 1: 12}
     cols, vals = _gate_columns(lengths, seed=1)
     res = write_columns(src, tmp_path / "gated", cols)
-    assert _digests(src) == before
+    assert digests(src) == before
     out = res.out
     _check_values(out, vals)
     info = json.loads((out / "meta/info.json").read_text())
@@ -233,14 +220,14 @@ def test_foreign_dataset_gets_the_gate_columns(tmp_path: Path) -> None:
 def test_in_place_keeps_a_backup(small_dataset: Path, tmp_path: Path) -> None:
     ds = tmp_path / "ds"
     shutil.copytree(small_dataset, ds)
-    before = _digests(ds)
+    before = digests(ds)
     stale = _loaded(ds)  # datasets caches what it loaded: the edit must not be hidden behind that cache
     cols, vals = _gate_columns(_lengths(ds), seed=2)
     res = write_columns(ds, None, cols, in_place=True)
     assert res.out == ds and res.backup is not None
     assert res.backup.parent == tmp_path and res.backup.name.startswith("ds.backup-")
     assert len(res.backup.name) == len("ds.backup-20250101T000000")
-    assert _digests(res.backup) == before
+    assert digests(res.backup) == before
     assert not list(tmp_path.glob(".*tactool-partial"))
     _check_values(ds, vals)
     assert not np.array_equal(stale[CONTACT_RHO], _loaded(ds)[CONTACT_RHO])
@@ -288,7 +275,7 @@ def test_bad_targets_are_refused(small_dataset: Path, tmp_path: Path) -> None:
 
 
 def test_wrong_length_names_the_episode(small_dataset: Path, tmp_path: Path) -> None:
-    before = _digests(small_dataset)
+    before = digests(small_dataset)
     lengths = _lengths(small_dataset)
     cols, vals = _gate_columns(lengths)
     short = dict(vals[CONTACT_RHO])
@@ -297,7 +284,7 @@ def test_wrong_length_names_the_episode(small_dataset: Path, tmp_path: Path) -> 
     with pytest.raises(DatasetError, match=rf"episode 2: .*{lengths[2] - 3} rows, the episode has {lengths[2]}"):
         write_columns(small_dataset, tmp_path / "out", bad)
     assert not list(tmp_path.iterdir())
-    assert _digests(small_dataset) == before
+    assert digests(small_dataset) == before
 
 
 def test_missing_episode(small_dataset: Path, tmp_path: Path) -> None:
@@ -328,7 +315,7 @@ def test_bad_specs(small_dataset: Path, tmp_path: Path) -> None:
 
 def test_failure_while_writing_leaves_nothing(small_dataset: Path, tmp_path: Path,
                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    before = _digests(small_dataset)
+    before = digests(small_dataset)
     cols, _ = _gate_columns(_lengths(small_dataset))
 
     def broken(*args: Any) -> None:
@@ -338,4 +325,4 @@ def test_failure_while_writing_leaves_nothing(small_dataset: Path, tmp_path: Pat
     with pytest.raises(DatasetError, match="disk full"):
         write_columns(small_dataset, tmp_path / "out", cols)
     assert not list(tmp_path.iterdir())
-    assert _digests(small_dataset) == before
+    assert digests(small_dataset) == before

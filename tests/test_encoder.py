@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import av
 import numpy as np
 import pytest
 
-from tactool.dataset.encoder import blocking_encoder_class
+from tactool.dataset.lerobot_compat import blocking_encoder_class
+from tests.helpers import video_frames
 
 
 def test_full_queue_blocks_instead_of_dropping(tmp_path: Path) -> None:
@@ -22,8 +22,7 @@ def test_full_queue_blocks_instead_of_dropping(tmp_path: Path) -> None:
         enc.feed_frame("observation.images.cam", rng.integers(0, 256, (96, 128, 3), dtype=np.uint8))
     results = enc.finish_episode()
     path, stats = results["observation.images.cam"]
-    with av.open(str(path)) as c:
-        assert sum(1 for _ in c.decode(video=0)) == n
+    assert len(video_frames(path)) == n
     assert stats is not None and stats["mean"].shape == (3,)
 
 

@@ -56,7 +56,8 @@ MISSING = object()  # a field left out of the message object
 def scaled(fraction: float) -> Any:
     """Settings for a test whose examples are expensive (a file written and opened each): a fraction of the
     profile's examples."""
-    return settings(max_examples=max(10, int(settings.default.max_examples * fraction)))
+    profile = settings.get_profile(settings.get_current_profile_name())
+    return settings(max_examples=max(10, int(profile.max_examples * fraction)))
 
 
 def attempt(fn: Callable[..., Any], *args: Any) -> Any:
@@ -542,7 +543,7 @@ def test_rosbag1_bytes(ros1_seeds: dict[str, tuple[str, bytes]]) -> None:
     """Mutated ROS1 message bytes in a bag, read back by RosbagSource (rosbags' deserialiser), then decoded."""
     from rosbags.rosbag1 import Writer
 
-    from tactool.synth.rosmsg import typestore
+    from tactool.messages.ros import typestore
 
     @scaled(0.25)
     @given(st.sampled_from(sorted(ros1_seeds)).flatmap(lambda t: st.tuples(st.just(t), mutated(ros1_seeds[t][1]))))

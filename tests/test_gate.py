@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tactool.gate import GateParams, GateState, deltas, frame_delta, gate, rho_from_deltas
+from tactool.core.gate import GateParams, GateState, deltas, frame_delta, gate, rho_from_deltas
 
 
 def _ref_delta(a: np.ndarray, b: np.ndarray) -> float:
@@ -57,4 +57,4 @@ def test_frame_delta_rejects_bad_input() -> None:
     with pytest.raises(ValueError, match="shape"):
         frame_delta(np.zeros((2, 2, 3), np.uint8), np.zeros((3, 2, 3), np.uint8))
     with pytest.raises(ValueError, match="uint8"):
-        frame_delta(np.zeros((2, 2, 3), np.float32), np.zeros((2, 2, 3), np.float32))  # type: ignore[arg-type]
+        frame_delta(np.zeros((2, 2, 3), np.float32), np.zeros((2, 2, 3), np.float32))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import itertools
 import json
 from pathlib import Path
+from typing import Any
 
-import av
 import cv2
 import jsonschema
 import numpy as np
@@ -14,17 +14,17 @@ import pytest
 from typer.testing import CliRunner
 
 from tactool.cli import app
-from tactool.dataset import phases as phases_io
+from tactool.contact.calibrate import RestSpec, calibrate, robust_rest
+from tactool.contact.codec_error import codec_error
+from tactool.contact.recompute import RegateOptions, recompute
+from tactool.core.gate import GateParams, gate
+from tactool.dataset import phasefile as phases_io
 from tactool.dataset.reader import episodes_table, manifest, read_columns
 from tactool.errors import TactoolError
-from tactool.gate import GateParams, gate
-from tactool.gating.calibrate import RestSpec, calibrate, robust_rest
-from tactool.gating.codec_error import codec_error
-from tactool.gating.recompute import RegateOptions, recompute
+from tests.helpers import imread, lerobot_dataset, schema, video_frames
 
 LEFT, RIGHT = "observation.tactile.left", "observation.tactile.right"
 RHO, GATE = "observation.contact.rho", "observation.contact.gate"
-SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
 runner = CliRunner()
 
 
@@ -40,8 +40,7 @@ def _decode_all(root: Path, key: str) -> list[np.ndarray]:
     """Every frame of a key's (single) video file, with PyAV alone."""
     files = sorted((root / "videos" / key).rglob("*.mp4"))
     assert len(files) == 1
-    with av.open(str(files[0])) as c:
-        return [f.to_ndarray(format="rgb24") for f in c.decode(c.streams.video[0])]
+    return video_frames(files[0])
 
 
 def test_recompute_lossless_equals_ingest(lossless_dataset: Path, tmp_path: Path) -> None:
@@ -54,8 +53,9 @@ def test_recompute_lossless_equals_ingest(lossless_dataset: Path, tmp_path: Path
     assert np.array_equal(before[RHO], after[RHO]) and np.array_equal(before[GATE], after[GATE])
     man = manifest(out)
     assert man is not None and man["gate"]["computed_from"] == "stored image frames (lossless)"
-    assert man["history"][-1]["command"] == "gate" and man["sources"] == manifest(lossless_dataset)["sources"]
-    jsonschema.validate(man, json.loads((SCHEMAS / "manifest.schema.json").read_text()))
+    ingest = manifest(lossless_dataset)
+    assert ingest is not None and man["history"][-1]["command"] == "gate" and man["sources"] == ingest["sources"]
+    jsonschema.validate(man, schema("manifest"))
     assert phases_io.read(out) is not None
 
 
@@ -144,12 +144,12 @@ def test_calibrate_recovers_noise_floor() -> None:
 def test_calibrate_gelsight_recordings(refdata: Path) -> None:
     """Real GelSight Mini press/slide recordings: the paper's constants open the gate on most frames; the
     quiet frames the robust rule finds sit far below the Xense noise floor the constants were made for."""
-    from tactool.gate import frame_delta
+    from tactool.core.gate import frame_delta
 
     eps = {}
     for i, name in enumerate(("mini_example", "video_2")):
         files = sorted((refdata / "tactile_gsrobotics" / "decoded_png" / name).glob("frame_*.png"))
-        frames = [cv2.imread(str(f))[..., ::-1].copy() for f in files]
+        frames = [imread(f)[..., ::-1].copy() for f in files]
         eps[i] = np.array([0.0] + [frame_delta(a, b) for a, b in itertools.pairwise(frames)])
     rep = calibrate(eps)
     assert 0.6 < rep["above_half"]["paper"]["all"] < 0.8  # ~70% of frames above 0.5 with (0.002, 0.001)
@@ -165,7 +165,7 @@ def test_cli_gate_calibrate_convert(small_dataset: Path, small_logs: list[Path],
     assert r.exit_code == 0, r.output
     rep = json.loads(r.stdout)
     assert rep["written"] == str(calib) and (tmp_path / "curve.png").stat().st_size > 5000
-    jsonschema.validate(json.loads(calib.read_text()), json.loads((SCHEMAS / "gate-params.schema.json").read_text()))
+    jsonschema.validate(json.loads(calib.read_text()), schema("gate-params"))
     # the default command: `tactool gate DATASET --out NEW` with the calibrated parameters
     r = runner.invoke(app, ["gate", str(small_dataset), "--out", str(tmp_path / "g"), "--params", str(calib),
                             "--json"])
@@ -206,26 +206,19 @@ def test_cli_gate_errors_and_in_place(lossless_dataset: Path, tmp_path: Path) ->
 
 def _foreign(root: Path) -> Path:
     """A dataset lerobot writes by itself: two gel cameras as video under other names, no contact features."""
-    from tactool.dataset import lerobot_compat
-
-    lerobot_compat.quiet_encoders()
     img = {"dtype": "video", "shape": (48, 32, 3), "names": ["height", "width", "channels"]}
     features = {"observation.images.gel_l": img, "observation.images.gel_r": img,
                 "observation.state": {"dtype": "float32", "shape": (2,), "names": ["a", "b"]}}
-    ds = lerobot_compat.dataset_class().create(repo_id="local/foreign", fps=30, features=features, root=root,
-                                               robot_type="other", use_videos=True,
-                                               video_backend=lerobot_compat.video_backend())
     rng = np.random.default_rng(0)
     base = rng.integers(60, 200, (48, 32, 3)).astype(np.int16)
-    for n in (20, 25):
-        for i in range(n):
-            press = 40 if 8 <= i < 14 else 0  # a press in the middle of each episode
-            frame = np.clip(base + press + rng.integers(-2, 3, base.shape), 0, 255).astype(np.uint8)
-            ds.add_frame({"observation.images.gel_l": frame, "observation.images.gel_r": frame[::-1].copy(),
-                          "observation.state": np.array([i, -i], dtype=np.float32), "task": "poke"})
-        ds.save_episode()
-    ds.finalize()
-    return root
+
+    def frame(i: int) -> dict[str, Any]:
+        press = 40 if 8 <= i < 14 else 0  # a press in the middle of each episode
+        gel = np.clip(base + press + rng.integers(-2, 3, base.shape), 0, 255).astype(np.uint8)
+        return {"observation.images.gel_l": gel, "observation.images.gel_r": gel[::-1].copy(),
+                "observation.state": np.array([i, -i], dtype=np.float32), "task": "poke"}
+
+    return lerobot_dataset(root, features, (20, 25), frame, repo_id="local/foreign", fps=30, use_videos=True)
 
 
 def test_foreign_dataset_stats_then_gate(tmp_path: Path) -> None:
@@ -243,7 +236,7 @@ def test_foreign_dataset_stats_then_gate(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     man = manifest(tmp_path / "g")
     assert man is not None and man["origin"] == "gate" and "codec" in man["gate"]["computed_from"]
-    jsonschema.validate(man, json.loads((SCHEMAS / "manifest.schema.json").read_text()))
+    jsonschema.validate(man, schema("manifest"))
     st = write_stats(tmp_path / "g", tmp_path / "st1", StatsOptions())
     assert st["gate"]["rho"]["count"] == 43
     assert st["tactile"]["onsets_total"] >= 2  # the presses open the gate

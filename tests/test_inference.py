@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +16,14 @@ from scipy.spatial.transform import Rotation
 from torch.utils.data import default_collate
 
 from tactool.model import checkpoint as ck
-from tactool.model.calibrate import calibrate
+from tactool.model.cache_schedule import calibrate
 from tactool.model.config import make_config
 from tactool.model.data import WamDataset
 from tactool.model.evaluate import EvalOptions, evaluate, load_eval_data, make_cache
 from tactool.model.policy import ObservationError, TactilePolicy
 from tactool.model.sample import SampleOptions, StepCache, karras_sigmas, noise_like, sample
 from tactool.model.train import EncoderSpec, TrainOptions, to_model, train
+from tests.helpers import run_tactool
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +72,10 @@ def test_uncached_sampler_is_euler_over_the_denoiser(batch: tuple[Any, Any]) -> 
     with torch.no_grad():
         for s, s_next in itertools.pairwise(sig):
             d = model(y, torch.full((ctx.state.shape[0],), s), ctx)
-            y = y.zip(d, lambda a, o, s=s, s_next=s_next: a + (s_next - s) * (a - o) / s)
+            def euler(a: torch.Tensor, o: torch.Tensor, s: float = s, s_next: float = s_next) -> torch.Tensor:
+                return a + (s_next - s) * (a - o) / s
+
+            y = y.zip(d, euler)
     got = sample(model, ctx, opts, noise=noise)
     torch.testing.assert_close(got.action, y.action, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(got.image, y.image, rtol=1e-5, atol=1e-5)
@@ -248,6 +251,7 @@ def test_eval_matches_a_direct_computation(run: Path, small_dataset: Path) -> No
     assert set(got["action_mse_by_phase"]) <= {"approach", "contact", "release"} and got["action_mse_by_phase"]
 
 
+@pytest.mark.slow
 def test_calibrated_cache_is_the_fewest_full_calls_within_tolerance(run: Path, small_dataset: Path) -> None:
     opts = SampleOptions(steps=4, seed=3)  # 4 denoiser calls: call 1 full, then 1 or 2 of calls 2..4
     cal = calibrate(run, small_dataset, [2, 3], tolerance=0.05, every=7, sample=opts)
@@ -274,8 +278,7 @@ def test_calibrated_cache_is_the_fewest_full_calls_within_tolerance(run: Path, s
 
     # from the command line: a loose tolerance stops at two full calls; no calibration episodes is refused
     def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "tactool", "calibrate-cache", str(run), str(small_dataset),
-                               *args], capture_output=True, text=True, check=False)
+        return run_tactool("calibrate-cache", str(run), str(small_dataset), *args)
 
     p = cli("--episodes", "2,3", "--steps", "4", "--seed", "3", "--every", "7", "--tolerance", "1000", "--json",
             "--quiet")
@@ -288,12 +291,10 @@ def test_calibrated_cache_is_the_fewest_full_calls_within_tolerance(run: Path, s
     assert p.returncode == 1 and "no `calib` split" in p.stderr and "--episodes" in p.stderr, p.stderr
 
 
+@pytest.mark.slow
 def test_infer_and_view_predictions_cli(run: Path, small_dataset: Path, tmp_path: Path) -> None:
-    def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "tactool", *args], capture_output=True, text=True, check=False)
-
-    p = cli("infer", str(run), str(small_dataset), "--episode", "1", "--out", str(tmp_path / "inf"), "--every", "4",
-            "--steps", "2", "--json", "--quiet")
+    p = run_tactool("infer", str(run), str(small_dataset), "--episode", "1", "--out", str(tmp_path / "inf"),
+                    "--every", "4", "--steps", "2", "--json", "--quiet")
     assert p.returncode == 0, p.stderr
     rep = json.loads(p.stdout)
     from tactool.model.infer import read_predictions
@@ -301,8 +302,8 @@ def test_infer_and_view_predictions_cli(run: Path, small_dataset: Path, tmp_path
     meta, cols = read_predictions(tmp_path / "inf")
     assert meta["episode"] == 1 and len(cols["frame_index"]) == rep["frames"] and cols["frame_index"][:2] == [0, 4]
     assert len(cols["action_pred"][0]) == 20 * 7
-    p = cli("view", str(small_dataset), "-e", "1", "--predictions", str(tmp_path / "inf"), "--save",
-            str(tmp_path / "p.rrd"), "--no-diff", "--quiet")
+    p = run_tactool("view", str(small_dataset), "-e", "1", "--predictions", str(tmp_path / "inf"), "--save",
+                    str(tmp_path / "p.rrd"), "--no-diff", "--quiet")
     assert p.returncode == 0, p.stderr
     from rerun.chunk import RrdReader
 
@@ -313,11 +314,11 @@ def test_infer_and_view_predictions_cli(run: Path, small_dataset: Path, tmp_path
     n = int(meta["frames"])
     assert rows.get("/plots/prediction_action", 0) >= n, rows
     assert rows.get("/plots/prediction_future_latent_mse", 0) >= n, rows
-    p = cli("view", str(small_dataset), "-e", "2", "--predictions", str(tmp_path / "inf"), "--save",
-            str(tmp_path / "q.rrd"), "--quiet")
+    p = run_tactool("view", str(small_dataset), "-e", "2", "--predictions", str(tmp_path / "inf"), "--save",
+                    str(tmp_path / "q.rrd"), "--quiet")
     assert p.returncode == 1 and "episode 1, not 2" in p.stderr
-    p = cli("eval", str(run), str(small_dataset), "--episodes", "3", "--every", "20", "--steps", "2", "--json",
-            "--quiet")
+    p = run_tactool("eval", str(run), str(small_dataset), "--episodes", "3", "--every", "20", "--steps", "2",
+                    "--json", "--quiet")
     assert p.returncode == 0, p.stderr
     ev = json.loads(p.stdout)
     assert set(ev["results"]) == {"none", "paper"} and ev["episodes"] == [3]

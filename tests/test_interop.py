@@ -7,8 +7,6 @@ import json
 import os
 import re
 import shutil
-import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +21,9 @@ from typer.testing import CliRunner
 
 from tactool.cli import app
 from tactool.convert import ConvertOptions, convert
+from tactool.core.kinematics import matrix_from_rotvec
+from tactool.core.roles import FEATURE_KEY
+from tactool.core.sync import SyncSettings, make_grid
 from tactool.dataset.frames import episode_frames
 from tactool.dataset.reader import episode_meta_of, episodes_table, info, read_columns
 from tactool.dataset.writer import WriterOptions
@@ -31,15 +32,13 @@ from tactool.inspect_log import inspect_log
 from tactool.interop.common import parse_episodes
 from tactool.interop.dreamtac import export_dreamtac
 from tactool.interop.folder import export_folder
-from tactool.kinematics import matrix_from_rotvec
 from tactool.mapping import load_mapping_file, resolve
-from tactool.roles import FEATURE_KEY
 from tactool.sources import detect_format, find_logs
 from tactool.sources.hdf5 import Hdf5Source, grid_times
-from tactool.sync import SyncSettings, make_grid
+from tests.helpers import imdecode, run_tactool
 
 runner = CliRunner()
-DOC = Path(__file__).resolve().parents[1] / "schemas" / "dreamtac-hdf5.md"
+DOC = Path(__file__).resolve().parents[1] / "tactool" / "schemas" / "dreamtac-hdf5.md"
 STATE, ACTION = "observation.state", "action"
 RHO, GATE, SM = "observation.contact.rho", "observation.contact.gate", "teleop.spacemouse"
 LOWDIM = [STATE, ACTION, RHO, GATE, SM]
@@ -52,9 +51,7 @@ U8 = npt.NDArray[np.uint8]
 
 def _decode(data: bytes | U8) -> U8:
     """What any reader does: OpenCV decodes to BGR, flipped to RGB."""
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    assert img is not None
-    return np.ascontiguousarray(img[..., ::-1])
+    return np.ascontiguousarray(imdecode(data)[..., ::-1])
 
 
 def _frames(root: Path, key: str, index: int = 0) -> list[U8]:
@@ -362,8 +359,7 @@ def test_export_refuses_an_existing_out_and_bad_episodes(lossless_dataset: Path,
     out = tmp_path / "taken"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    proc = subprocess.run([sys.executable, "-m", "tactool", "export", "dreamtac", str(lossless_dataset), "--out",
-                           str(out), "--episodes", "0"], capture_output=True, text=True, check=False)
+    proc = run_tactool("export", "dreamtac", str(lossless_dataset), "--out", str(out), "--episodes", "0")
     assert proc.returncode != 0 and "already exists" in proc.stderr and "Traceback" not in proc.stderr
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     with pytest.raises(DatasetError, match="no episode 99"):

@@ -307,6 +307,7 @@ def test_separability_metrics() -> None:
     assert len(binned["classes"]) == 4
 
 
+@pytest.mark.slow
 def test_tactool_vae_separates_contact_better_than_pixels(small_dataset: Path, tmp_path: Path) -> None:
     """The issue's claim on synthetic data. Labels: the contact phase (imprint moving on the gel) against
     the rest. Approach and release frames both show an untouched gel, so the three phases cannot all be

@@ -107,6 +107,7 @@ def test_patchify_round_trip() -> None:
     assert torch.equal(net.unpatchify(net.patchify(x), 3), x)
 
 
+@pytest.mark.slow
 def test_backends_agree_inside_the_model() -> None:
     y, ctx = _inputs(_cfg())
     ref = _randomised(_cfg(backend="eager"))(y, torch.zeros(3), ctx).action
@@ -233,6 +234,7 @@ def test_samples(data: Any) -> None:
     assert gates.min() >= 0.15 - 1e-6 and gates.max() <= 1.0 and gates.std() > 0
 
 
+@pytest.mark.slow
 def test_overfits_one_batch(data: Any) -> None:
     cfg = make_config("vt-wam-bias", text_encoder="learned").with_data(data.latent_shape, 14, 7, 64, 4)
     torch.manual_seed(0)

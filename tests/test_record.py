@@ -17,12 +17,13 @@ from typer.testing import CliRunner
 
 from tactool.cli import app
 from tactool.cli.record import PlainUi
+from tactool.messages.records import TOPIC_JOY, TOPIC_TAC_L, Record
 from tactool.record.control import Control, Event
 from tactool.record.recorder import Recorder, RecordOptions
 from tactool.record.rig import RigError, load_rig, sim_rig
 from tactool.sources.mcap import McapSource
 from tactool.synth import SynthConfig, write_logs
-from tactool.synth.stream import TOPIC_JOY, TOPIC_TAC_L, Record, device_streams
+from tactool.synth.stream import device_streams
 from tactool.synth.trajectory import build_script
 
 runner = CliRunner()
@@ -38,9 +39,10 @@ def _raw(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
     return {k: sorted(v) for k, v in out.items()}
 
 
+@pytest.mark.slow
 def test_unpaced_recording_holds_exactly_the_synthetic_messages_and_converts(tmp_path: Path) -> None:
     from tactool.convert import ConvertOptions, convert
-    from tactool.curate.validate import validate
+    from tactool.validate import validate
 
     rig = sim_rig(CFG, paced=False)
     results = Recorder(rig, RecordOptions(out=tmp_path / "rec", episodes=2, operator="ana"), Control(),
@@ -125,6 +127,7 @@ def test_stalled_stream_is_reported_live_and_in_the_check(tmp_path: Path) -> Non
     assert check["streams"]["/camera_third/color/image_raw"]["stalls"] == []
 
 
+@pytest.mark.slow
 def test_killed_recorder_leaves_a_readable_file_up_to_the_last_chunk(tmp_path: Path) -> None:
     out = tmp_path / "rec"
     cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--episodes", "1", "--seconds", "30",
@@ -161,12 +164,12 @@ def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--seconds", "20", "--sim-scale", "0.1",
            "--out", str(out), "--json"]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stdin is not None
+    stdin = proc.stdin
+    assert stdin is not None  # for the type checker: stdin=PIPE
 
     def key(k: str, wait: float) -> None:
-        assert proc.stdin is not None
-        proc.stdin.write(k + "\n")
-        proc.stdin.flush()
+        stdin.write(k + "\n")
+        stdin.flush()
         time.sleep(wait)
 
     try:
@@ -223,9 +226,9 @@ def test_rig_file_errors_name_the_file_and_entry(tmp_path: Path, devices: str, m
 
 def test_cli_refuses_unclear_requests(tmp_path: Path) -> None:
     for args, message in [([], "--rig RIG.yaml or --sim"), (["--sim", "--episodes", "2"], "needs --seconds"),
-                          (["--sim", "--compression", "brotli"], "--compression 'brotli'")]:
+                          (["--sim", "--compression", "brotli"], "'brotli' is not one of")]:
         res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), *args])
-        assert res.exit_code == 1 and message in str(res.exception), res.output
+        assert res.exit_code == 2 and message in res.output, res.output  # usage errors
     if sys.platform != "darwin":  # no display: the viewer cannot open, the file can be written instead
         res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), "--sim", "--preview", "--episodes", "1",
                                   "--seconds", "1"], env={"DISPLAY": None, "WAYLAND_DISPLAY": None})

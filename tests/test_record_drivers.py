@@ -18,11 +18,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tactool.record.drivers import make_driver
-from tactool.record.drivers.base import DeviceError, DeviceSpec, HostClock, import_or_fail
-from tactool.record.drivers.robot import BridgeRobot, RobotDriver
-from tactool.synth import rosmsg
-from tactool.synth.stream import (
+from tactool.messages import ros as rosmsg
+from tactool.messages.records import (
     ARM_JOINTS,
     FINGER_JOINTS,
     TOPIC_FRANKA,
@@ -31,6 +28,10 @@ from tactool.synth.stream import (
     TOPIC_WRIST,
     Record,
 )
+from tactool.record.drivers import make_driver
+from tactool.record.drivers.base import DeviceError, DeviceSpec, HostClock, import_or_fail
+from tactool.record.drivers.robot import BridgeRobot, RobotDriver
+from tests.helpers import free_port
 
 # ---------------------------------------------------------------- not installed
 
@@ -310,12 +311,6 @@ def http_bridge() -> Iterator[Callable[..., tuple[str, Bridge]]]:
         server.server_close()
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_bridge_http_state_and_command(http_bridge: Callable[..., tuple[str, Bridge]]) -> None:
     url, bridge = http_bridge()
     robot = BridgeRobot(url=url, timeout_s=2.0)
@@ -384,7 +379,7 @@ def test_robot_driver_skips_repeated_state(http_bridge: Callable[..., tuple[str,
 
 
 def test_bridge_http_dead_address_and_missing_field(http_bridge: Callable[..., tuple[str, Bridge]]) -> None:
-    dead = f"http://127.0.0.1:{_free_port()}"
+    dead = f"http://127.0.0.1:{free_port()}"
     driver = make_driver(DeviceSpec("franka-bridge", "robot", options={"url": dead, "timeout_s": 0.5}))
     with pytest.raises(DeviceError, match=f"no answer from {dead}/state within 0.5 s"):
         driver.open()
@@ -447,8 +442,9 @@ def test_bridge_zmq(zmq_bridge: tuple[str, Bridge, Callable[[str | None], None]]
 
 def test_bridge_zmq_dead_address() -> None:
     pytest.importorskip("zmq")
-    dead = f"tcp://127.0.0.1:{_free_port()}"
+    dead = f"tcp://127.0.0.1:{free_port()}"
     driver = make_driver(DeviceSpec("franka-bridge", "robot", options={"zmq": dead, "timeout_s": 0.2}))
+    assert isinstance(driver, RobotDriver)
     try:
         with pytest.raises(DeviceError, match=f"no answer from {dead} within 0.2 s to 'state'"):
             driver.open()
@@ -499,8 +495,8 @@ def test_gripper_width_is_read_in_its_own_thread() -> None:
 # ---------------------------------------------------------------- teleop and a recording through the bridge
 
 def test_teleop_scales_the_puck_and_presses_the_gripper(http_bridge: Callable[..., tuple[str, Bridge]]) -> None:
+    from tactool.messages.records import TOPIC_JOY, V_MAX, W_MAX
     from tactool.record.teleop import Teleop
-    from tactool.synth.stream import TOPIC_JOY, V_MAX, W_MAX
 
     url, bridge = http_bridge()
     robot = BridgeRobot(url=url, timeout_s=2.0)
@@ -525,8 +521,8 @@ def test_teleop_scales_the_puck_and_presses_the_gripper(http_bridge: Callable[..
 
 def test_teleop_stops_commanding_on_a_stale_puck_and_a_dead_link(http_bridge: Callable[..., tuple[str, Bridge]]) \
         -> None:
+    from tactool.messages.records import TOPIC_TWIST
     from tactool.record.teleop import Teleop
-    from tactool.synth.stream import TOPIC_TWIST
 
     url, _ = http_bridge()
     robot = BridgeRobot(url=url, timeout_s=2.0)
@@ -536,7 +532,7 @@ def test_teleop_stops_commanding_on_a_stale_puck_and_a_dead_link(http_bridge: Ca
     assert np.abs(teleop.command()[0]).sum() > 0
     time.sleep(0.15)
     np.testing.assert_array_equal(teleop.command()[0], np.zeros(6))
-    dead = BridgeRobot(url=f"http://127.0.0.1:{_free_port()}", timeout_s=0.3)
+    dead = BridgeRobot(url=f"http://127.0.0.1:{free_port()}", timeout_s=0.3)
     warnings: list[str] = []
     t = Teleop(dead, warnings.append)
     stop = threading.Event()

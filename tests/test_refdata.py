@@ -6,20 +6,19 @@ Skipped when the shared folder is absent (set TACTOOL_SHARED to point elsewhere)
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from tactool.decode import decode_image, decode_lowdim, image_meta, is_image_type, lowdim_kind
-from tactool.errors import SourceError, TactoolError
+from tactool.errors import MessageError, SourceError, TactoolError
 from tactool.inspect_log import inspect_log
 from tactool.sources import find_logs, open_log
 from tactool.sources.mcap import McapSource
+from tests.helpers import REFDATA
 
-SHARED = Path(os.environ.get("TACTOOL_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-REFDATA = SHARED / "refdata"
 pytestmark = pytest.mark.skipif(not REFDATA.is_dir(), reason=f"{REFDATA} not present")
 
 LOG_DIRS = ("ros1_", "ros2_", "plotjuggler")
@@ -75,7 +74,7 @@ def _read_all(path: Path) -> int:
                     decode_image(m.msgtype, m.msg)
                 elif lowdim_kind(m.msgtype):
                     decode_lowdim(m.msgtype, m.msg)
-            except ValueError:
+            except MessageError:
                 pass  # e.g. an encoding tactool does not support: the converter reports it with file/topic
     return n
 
@@ -134,18 +133,18 @@ def test_mcap_conformance_counts() -> None:
                 assert read == Counter({k: v for k, v in got.items() if v})
 
 
-def _conformance_expected(json_path: Path) -> tuple[dict[int, tuple[object, ...]], dict[int, tuple[object, ...]],
-                                                    list[tuple[object, ...]]]:
+def _conformance_expected(json_path: Path) -> tuple[dict[int, tuple[Any, ...]], dict[int, tuple[Any, ...]],
+                                                    list[tuple[Any, ...]]]:
     """({schema id: (name, encoding, data)}, {channel id: (topic, message encoding, schema id, metadata)},
     messages as (channel id, topic, message encoding, schema name, schema encoding, sequence, log time, publish
     time, data)) from a conformance listing. Numbers are strings and byte fields lists of strings there."""
-    schemas: dict[int, tuple[object, ...]] = {}
-    channels: dict[int, tuple[object, ...]] = {}
-    messages: list[tuple[object, ...]] = []
+    schemas: dict[int, tuple[Any, ...]] = {}
+    channels: dict[int, tuple[Any, ...]] = {}
+    messages: list[tuple[Any, ...]] = []
     for rec in json.loads(json_path.read_text())["records"]:
         f = dict(rec["fields"])
         if rec["type"] == "Schema":
-            entry: tuple[object, ...] = (f["name"], f["encoding"], bytes(int(b) for b in f["data"]))
+            entry: tuple[Any, ...] = (f["name"], f["encoding"], bytes(int(b) for b in f["data"]))
             # The summary repeats schemas and channels ("rsh", "rch"); a repeat must be identical.
             assert schemas.setdefault(int(f["id"]), entry) == entry, json_path.name
         elif rec["type"] == "Channel":
@@ -160,7 +159,7 @@ def _conformance_expected(json_path: Path) -> tuple[dict[int, tuple[object, ...]
     return schemas, channels, messages
 
 
-def _first_difference(got: list[tuple[object, ...]], want: list[tuple[object, ...]]) -> str:
+def _first_difference(got: list[tuple[Any, ...]], want: list[tuple[Any, ...]]) -> str:
     for i, (a, b) in enumerate(zip(got, want, strict=False)):
         if a != b:
             return f"message {i}: read {a}, expected {b}"

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import base64
 import gc
 import re
 import shutil
@@ -8,13 +9,13 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 
-from tactool.gate import GateParams, gate
+from tactool.core.gate import GateParams, gate
 from tactool.stats import figures as F
 from tactool.stats.report import encode_thumbnail, fmt, render_report, sparkline
+from tests.helpers import imdecode, imread
 
 XSS = "<script>alert(1)</script>"
 SECTIONS = ("Tasks", "Warnings", "Contact gate", "Tactile activity", "Sync quality", "Feature distributions",
@@ -38,7 +39,7 @@ def make_stats(n_episodes: int = 6, seed: int = 0) -> tuple[dict[str, Any], dict
     """Hand-built dataset_stats and gate_stats dicts of the documented shape."""
     rng = np.random.default_rng(seed)
     tasks = ["peel-cucumber", XSS, "insert-usb"]
-    episodes = []
+    episodes: list[dict[str, Any]] = []
     for i in range(n_episodes):
         length = int(rng.integers(100, 400))
         warns = ["sync gap on wrist camera"] if i % 7 == 3 else []
@@ -118,14 +119,13 @@ def _color_pixels(img_bgr: np.ndarray, hex_color: str, tol: int = 40) -> int:
 
 def test_figures_write_png_and_are_not_blank(figs: dict[str, Path]) -> None:
     for name, path in figs.items():
-        img = cv2.imread(str(path))
-        assert img is not None, name
+        img = imread(path)
         assert img.shape[0] > 300 and img.shape[1] > 500, name  # 200 dpi
         assert img.std() > 20, name
-    panels = cv2.imread(str(figs["episode_panels"]))
+    panels = imread(figs["episode_panels"])
     assert _color_pixels(panels, F.RHO_COLOR) > 2000
     assert _color_pixels(panels, F.GATE_COLOR) > 2000
-    curve = cv2.imread(str(figs["gate_curve"]))
+    curve = imread(figs["gate_curve"])
     assert _color_pixels(curve, F.GATE_COLOR) > 1000
 
 
@@ -160,7 +160,7 @@ def test_figures_edge_cases(tmp_path: Path) -> None:
     rng = np.random.default_rng(4)
     eps = [(f"e{i}", r, gate(r, p)) for i, r in enumerate(_rho(rng, 90) for _ in range(5))]
     paths = F.episode_panels(eps, p, tmp_path / "grid", ncols=2, fps=15.0)
-    img = cv2.imread(str(paths[0]))
+    img = imread(paths[0])
     assert img.shape[0] > img.shape[1] * 0.5
 
 
@@ -237,12 +237,11 @@ def test_helpers() -> None:
     assert sparkline(None).endswith("</span>") and sparkline({"edges": [0, 1], "counts": [0]}).endswith("</span>")
     assert "<path d=\"M" in sparkline({"edges": [0, 1, 2], "counts": [3, 1]})
     uri = encode_thumbnail(np.zeros((480, 640, 3), np.uint8))
-    img = cv2.imdecode(np.frombuffer(__import__("base64").b64decode(uri.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
+    img = imdecode(base64.b64decode(uri.split(",", 1)[1]))
     assert img.shape == (160, 213, 3)
     red = np.zeros((10, 10, 3), np.uint8)
     red[..., 0] = 255
-    back = cv2.imdecode(np.frombuffer(__import__("base64").b64decode(encode_thumbnail(red).split(",", 1)[1]),
-                                      np.uint8), cv2.IMREAD_COLOR)
+    back = imdecode(base64.b64decode(encode_thumbnail(red).split(",", 1)[1]))
     assert back[..., 2].mean() > 200 and back[..., 0].mean() < 50  # RGB in, red stays red
     with pytest.raises(ValueError):
         encode_thumbnail(np.zeros((4, 4, 3), np.float32))
@@ -272,8 +271,8 @@ def test_report_in_headless_chromium(tmp_path: Path, figs: dict[str, Path], chro
     shot = tmp_path / "shot.png"
     res = _chromium(chromium, tmp_path, f"--screenshot={shot}", report.as_uri())
     assert shot.is_file(), res.stderr[-2000:]
-    img = cv2.imread(str(shot))
-    assert img is not None and img.shape[:2] == (2000, 1280)
+    img = imread(shot)
+    assert img.shape[:2] == (2000, 1280)
     colors, counts = np.unique(img.reshape(-1, 3), axis=0, return_counts=True)
     assert len(colors) > 50
     assert 1 - counts.max() / counts.sum() > 0.15  # a real share of the page is not background

@@ -19,7 +19,9 @@ from tactool.convert import ConvertOptions, convert
 from tactool.dataset.staging import SHARD_META, staging_dir
 from tactool.dataset.writer import WriterOptions
 from tactool.errors import DatasetError, Interrupted
+from tests.helpers import QuietProgress, episodes_meta
 
+pytestmark = pytest.mark.slow  # every test here runs whole conversions, many of them killed and resumed
 VOLATILE = {"manifest.json": ("created_utc", "history"), "episode": ("seconds",)}
 
 
@@ -61,16 +63,11 @@ def _content(root: Path) -> dict[str, Any]:
     """Every file of a dataset: bytes, or parsed JSON without the fields that record when and how fast, or
     for the episodes metadata a table whose video timestamps are rounded: lerobot's aggregation sums the
     offsets in another order when a dataset grew by appending, which changes their last bit."""
-    import pandas as pd
-
     files: dict[str, Any] = {}
     for f in sorted(p for p in root.rglob("*") if p.is_file()):
         rel = str(f.relative_to(root))
         if rel.startswith("meta/episodes/"):
-            df = pd.read_parquet(f)
-            ts = [c for c in df.columns if c.startswith("videos/") and c.endswith("_timestamp")]
-            df[ts] = df[ts].round(9)
-            files[rel] = df.map(lambda v: v.tolist() if hasattr(v, "tolist") else v).to_dict("list")
+            files[rel] = episodes_meta(f)
         elif f.suffix == ".json":
             obj = json.loads(f.read_text())
             drop = VOLATILE["manifest.json"] if f.name == "manifest.json" else (
@@ -174,7 +171,7 @@ def test_append_killed_while_swapping(logs: list[Path], reference: tuple[Path, f
 
 
 def test_append_refuses_other_settings(logs: list[Path], tmp_path: Path) -> None:
-    from tactool.gate import GateParams
+    from tactool.core.gate import GateParams
 
     out = tmp_path / "ds"
     convert(logs[:1], out, ConvertOptions())
@@ -182,7 +179,7 @@ def test_append_refuses_other_settings(logs: list[Path], tmp_path: Path) -> None
         convert(logs[1:2], out, ConvertOptions(append=True, writer=WriterOptions(gate=GateParams(m=0.01))))
 
 
-class _StopAt:
+class _StopAt(QuietProgress):
     """Ctrl-C in the middle of the second log."""
 
     def __init__(self) -> None:
@@ -194,9 +191,6 @@ class _StopAt:
     def frame_done(self, done: int) -> None:
         if self.logs == 2 and done == 10:
             raise KeyboardInterrupt
-
-    def log_finished(self, path: Path, error: str | None) -> None:
-        pass
 
 
 def test_ctrl_c_keeps_finished_episodes(logs: list[Path], reference: tuple[Path, float], tmp_path: Path) -> None:

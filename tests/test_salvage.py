@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import heapq
 import json
-import os
 import re
 import struct
 from collections import Counter
@@ -29,9 +28,9 @@ from tactool.errors import SourceError
 from tactool.sources import open_log
 from tactool.sources.salvage import SalvageReport, needs_salvage, salvage
 from tactool.synth import SynthConfig, write_logs
+from tests.helpers import REFDATA, schema
 
-SHARED = Path(os.environ.get("TACTOOL_SHARED", Path(__file__).resolve().parents[2] / "shared"))
-FIXTURES = SHARED / "refdata" / "ros1_tiryoh" / "e2e" / "fixtures"
+FIXTURES = REFDATA / "ros1_tiryoh" / "e2e" / "fixtures"
 
 Raw = tuple[str, int, bytes]  # topic, log time, serialised message
 VARIANTS = ("mcap-none", "mcap-lz4", "mcap-zstd", "mcap-unchunked", "rosbag1-none", "rosbag1-lz4", "rosbag1-bz2")
@@ -297,6 +296,7 @@ def test_refdata_damaged_files(tmp_path: Path, name: str, messages: int, why: st
             assert sum(c.msgcount for c in reader.connections) == messages
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["mcap", "rosbag1"])
 def test_convert_salvage(tmp_path: Path, fmt: str) -> None:
     """Without --salvage a truncated log is rejected with a hint; with it, its complete part becomes an episode
@@ -320,13 +320,12 @@ def test_convert_salvage(tmp_path: Path, fmt: str) -> None:
     assert any(n.startswith("salvaged: ") for n in res.episodes[1]["notes"])
     assert 0 < res.episodes[1]["length"] < res.episodes[0]["length"] + 5
     manifest = json.loads((tmp_path / "ds/meta/tactool/manifest.json").read_text())
-    from tactool.dataset.writer import sha256_of
+    from tactool.files import sha256_of
 
     assert manifest["sources"][1]["sha256"] == sha256_of(logs[1])[1]  # the damaged log's own hash
     assert not list(tmp_path.glob(".*tactool-partial"))
     import jsonschema
 
-    schemas = Path(__file__).resolve().parents[1] / "schemas"
-    jsonschema.validate(manifest, json.loads((schemas / "manifest.schema.json").read_text()))
+    jsonschema.validate(manifest, schema("manifest"))
     for f in sorted((tmp_path / "ds/meta/tactool/episodes").glob("*.json")):
-        jsonschema.validate(json.loads(f.read_text()), json.loads((schemas / "episode.schema.json").read_text()))
+        jsonschema.validate(json.loads(f.read_text()), schema("episode"))

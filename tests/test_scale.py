@@ -20,6 +20,7 @@ from tactool.cli import app
 from tactool.convert import ConvertOptions, convert
 from tactool.dataset.staging import staging_dir
 from tactool.errors import DatasetError, Interrupted, TactoolError
+from tests.helpers import QuietProgress, episodes_meta, video_frames
 
 runner = CliRunner()
 VOLATILE = ("created_utc", "history", "seconds", "cluster")  # when and how fast, and how it was made
@@ -61,17 +62,13 @@ def _content(root: Path, *, exact_stats: bool = True) -> dict[str, Any]:
     episodes), JSON without the volatile fields, videos as bytes. Unless `exact_stats`, stats.json and the
     episodes metadata are rounded to 10 digits: joined from shards of several episodes, lerobot shifts the
     per-episode index statistics in two steps and folds the stats by shard, which changes their last bits."""
-    import pandas as pd
     import pyarrow.parquet as pq
 
     files: dict[str, Any] = {}
     for f in sorted(p for p in root.rglob("*") if p.is_file()):
         rel = str(f.relative_to(root))
         if rel.startswith("meta/episodes/"):
-            df = pd.read_parquet(f)
-            ts = [c for c in df.columns if c.startswith("videos/") and c.endswith("_timestamp")]
-            df[ts] = df[ts].round(9)
-            table = df.map(lambda v: v.tolist() if hasattr(v, "tolist") else v).to_dict("list")
+            table = episodes_meta(f)
             files[rel] = table if exact_stats else _rounded(table)
         elif f.suffix == ".parquet":
             files[rel] = pq.read_table(f)
@@ -95,13 +92,7 @@ def _rounded(x: Any) -> Any:
 
 
 def _frames(root: Path, key: str) -> np.ndarray:
-    import av
-
-    out = []
-    for f in sorted((root / "videos" / key).rglob("*.mp4")):
-        with av.open(str(f)) as c:
-            out += [fr.to_ndarray(format="rgb24") for fr in c.decode(video=0)]
-    return np.stack(out)
+    return np.stack([fr for f in sorted((root / "videos" / key).rglob("*.mp4")) for fr in video_frames(f)])
 
 
 def assert_same_dataset(got: Path, want: Path, *, cluster: bool = False) -> None:
@@ -125,6 +116,7 @@ def _without(rejected: list[dict[str, str]], path: Path) -> list[dict[str, str]]
 
 # --- convert --workers ------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_two_workers_equal_one(logs: list[Path], reference: tuple[Path, list[dict[str, str]]],
                                tmp_path: Path) -> None:
     ref, ref_rejected = reference
@@ -143,20 +135,15 @@ def test_two_workers_equal_one(logs: list[Path], reference: tuple[Path, list[dic
     assert not staging_dir(out).exists() and not multiprocessing.active_children()
 
 
-class _StopAfterFirst:
+class _StopAfterFirst(QuietProgress):
     """Ctrl-C in the parent as soon as the first episode has its place (the other worker is still busy)."""
-
-    def log_started(self, path: Path, index: int, total: int, frames: int) -> None:
-        pass
-
-    def frame_done(self, done: int) -> None:
-        pass
 
     def log_finished(self, path: Path, error: str | None) -> None:
         if error is None:
             raise KeyboardInterrupt
 
 
+@pytest.mark.slow
 def test_ctrl_c_with_workers_leaves_a_resumable_staging(logs: list[Path],
                                                         reference: tuple[Path, list[dict[str, str]]],
                                                         tmp_path: Path) -> None:
@@ -188,6 +175,7 @@ def cluster(logs: list[Path], tmp_path_factory: pytest.TempPathFactory) -> dict[
     return {"args": args, "out": root / "ds", "wd": root / "wd", "summary": json.loads(res.stdout)}
 
 
+@pytest.mark.slow
 def test_cluster_equals_convert(cluster: dict[str, Any], logs: list[Path],
                                 reference: tuple[Path, list[dict[str, str]]]) -> None:
     ref, ref_rejected = reference
@@ -213,6 +201,7 @@ def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
     return {str(f.relative_to(folder)): (f.stat().st_ino, f.stat().st_mtime_ns) for f in folder.rglob("*")}
 
 
+@pytest.mark.slow
 def test_cluster_rerun_skips_done_tasks(cluster: dict[str, Any]) -> None:
     before = _snapshot(cluster["wd"] / "shards") | {"ds/" + k: v for k, v in _snapshot(cluster["out"]).items()}
     res = runner.invoke(app, cluster["args"])
@@ -223,6 +212,7 @@ def test_cluster_rerun_skips_done_tasks(cluster: dict[str, Any]) -> None:
     assert after == before  # nothing rewritten
 
 
+@pytest.mark.slow
 def test_cluster_redoes_a_failed_task_and_aggregate_refuses_without_it(
         cluster: dict[str, Any], logs: list[Path], reference: tuple[Path, list[dict[str, str]]]) -> None:
     from tactool.scale.cluster import aggregate
@@ -249,6 +239,7 @@ def test_cluster_redoes_a_failed_task_and_aggregate_refuses_without_it(
     assert_same_dataset(cluster["out"], ref, cluster=True)
 
 
+@pytest.mark.slow
 def test_cluster_plan_must_match(cluster: dict[str, Any], logs: list[Path]) -> None:
     from tactool.scale.engine import run_local
 
@@ -258,6 +249,7 @@ def test_cluster_plan_must_match(cluster: dict[str, Any], logs: list[Path]) -> N
         run_local(logs[:-1], cluster["out"], cluster["wd"], ConvertOptions(), tasks=3)
 
 
+@pytest.mark.slow
 def test_slurm_jobs_are_built_and_pickle(cluster: dict[str, Any]) -> None:
     """The Slurm side as far as it goes without a cluster: the sbatch scripts, the dependency, and the steps
     surviving dill as datatrove ships them (the unpickled aggregate step finds the dataset up to date)."""

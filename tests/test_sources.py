@@ -47,7 +47,8 @@ _NP = {"float64": np.float64, "float32": np.float32, "uint8": np.uint8, "int8": 
 def build(ts: Typestore, typename: str, **values: Any) -> Any:
     """A message with every field zero/empty except `values`."""
     kwargs: dict[str, Any] = {}
-    for fname, (node, spec) in ts.fielddefs[typename][1]:
+    fields: Any = ts.fielddefs[typename][1]  # (name, (node type, spec)); the spec's shape depends on the node
+    for fname, (node, spec) in fields:
         if fname in values:
             kwargs[fname] = values[fname]
         elif node == Nodetype.BASE:
@@ -229,8 +230,9 @@ def check_log(path: Path) -> None:
                 else:
                     out = decode_lowdim(m.msgtype, m.msg)
                     if isinstance(out, RobotSample):
+                        assert out.q is not None and out.ee_pose is not None
                         np.testing.assert_allclose(out.q, q_of(k))
-                        np.testing.assert_allclose(out.ee_pose, EE)  # type: ignore[arg-type]
+                        np.testing.assert_allclose(out.ee_pose, EE)
                     elif isinstance(out, JointSample):
                         assert out.names[0] == "panda_joint1"
                         np.testing.assert_allclose(out.position, q_of(k))
@@ -446,14 +448,14 @@ def write_folder(ep: Path) -> Path:
         s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
         s.options = {"qscale": "1"}
         for k in range(N):
-            img = np.ascontiguousarray(cv2.resize(frame(k), (64, 48), interpolation=cv2.INTER_NEAREST))
+            img = np.ascontiguousarray(cv2.resize(frame(k), (64, 48), interpolation=cv2.INTER_NEAREST), np.uint8)
             for packet in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
                 out.mux(packet)
         for packet in s.encode():
             out.mux(packet)
     pd.DataFrame({"index": range(N), "timestamp_ns": [T0 + 10 * k + 3 for k in range(N)]}).to_csv(
         ep / "wrist.timestamps.csv", index=False)
-    robot = {"timestamp_ns": [T0 + 10 * k + 5 for k in range(N)]}
+    robot: dict[str, list[float]] = {"timestamp_ns": [T0 + 10 * k + 5 for k in range(N)]}
     for i in range(7):
         robot[f"q_{i + 1}"] = [q_of(k)[i] for k in range(N)]
     for r in range(4):

@@ -11,20 +11,16 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from tactool.dataset import phases as phases_io
+from tactool.core.gate import GateParams, gate
+from tactool.core.phases import APPROACH, CONTACT, RELEASE, PhaseParams, contact_runs, onsets, segment
+from tactool.dataset import phasefile as phases_io
 from tactool.dataset.reader import episode_meta, read_columns
-from tactool.gate import GateParams, gate
-from tactool.phases import APPROACH, CONTACT, RELEASE, PhaseParams, contact_runs, onsets, segment
 from tactool.stats.datasetstats import dataset_stats
 from tactool.stats.gatestats import EpisodeGate, gate_stats, load_episodes, rho_stats, sample_episodes
 from tactool.stats.run import StatsOptions, write_stats
+from tests.helpers import schema
 
-SCHEMAS = Path(__file__).resolve().parents[1] / "schemas"
 PAPER = {"median": 1.73e-3, "p90": 6.08e-3, "mean": 2.73e-3, "std": 2.32e-3}
-
-
-def _schema(name: str) -> dict[str, object]:
-    return dict(json.loads((SCHEMAS / f"{name}.schema.json").read_text()))
 
 
 def test_rho_stats_known_answer() -> None:
@@ -47,7 +43,7 @@ def test_gate_stats_excludes_t0_and_spans() -> None:
     assert row["gate_time_mean"] == pytest.approx(g0.mean())
     assert gs["episodes"][1]["gate_span"] == 0.0 and gs["episodes"][1]["gate_time_mean"] == pytest.approx(0.575)
     assert {t["task"]: t["episodes"] for t in gs["tasks"]} == {"a": 1, "b": 1}
-    jsonschema.validate(gs, _schema("gate-stats"))
+    jsonschema.validate(gs, schema("gate-stats"))
 
 
 def _paper_array() -> np.ndarray:
@@ -143,7 +139,7 @@ def test_phases_follow_synthetic_contact(small_dataset: Path) -> None:
 
 def test_dataset_stats_against_numpy(small_dataset: Path) -> None:
     ds = dataset_stats(small_dataset)
-    jsonschema.validate(json.loads(json.dumps(ds)), _schema("dataset-stats"))
+    jsonschema.validate(json.loads(json.dumps(ds)), schema("dataset-stats"))
     table = pq.read_table(sorted((small_dataset / "data").rglob("*.parquet"))[0]).to_pandas()
     state = np.stack(table["observation.state"].to_numpy())
     names = json.loads((small_dataset / "meta" / "info.json").read_text())["features"]["observation.state"]["names"]
@@ -193,8 +189,8 @@ def test_write_stats_files(small_dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "report"
     summary = write_stats(small_dataset, out, StatsOptions(sample=2, seed=1, formats=("png", "svg")))
     gs = json.loads((out / "gate_stats.json").read_text())
-    jsonschema.validate(gs, _schema("gate-stats"))
-    jsonschema.validate(json.loads((out / "dataset_stats.json").read_text()), _schema("dataset-stats"))
+    jsonschema.validate(gs, schema("gate-stats"))
+    jsonschema.validate(json.loads((out / "dataset_stats.json").read_text()), schema("dataset-stats"))
     assert gs["sample"]["k"] == 2 and len(gs["sample"]["episodes"]) == 2
     eps = {e.episode_index: e for e in load_episodes(small_dataset)}
     rho = np.concatenate([eps[i].rho[1:] for i in gs["sample"]["episodes"]])
@@ -209,6 +205,7 @@ def test_write_stats_files(small_dataset: Path, tmp_path: Path) -> None:
         write_stats(small_dataset, small_dataset, StatsOptions())
 
 
+@pytest.mark.slow
 def test_synthetic_peel_cucumber_near_paper(tmp_path: Path) -> None:
     """Five peel-cucumber episodes land near the paper's Peel Cucumber statistics."""
     from tactool.convert import ConvertOptions, convert

@@ -2,9 +2,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-from tactool.kinematics import Q_HOME, matrix_from_rotvec, panda_fk, pose_vector, rotvec_from_matrix
-from tactool.sync import (
+from tactool.core.kinematics import Q_HOME, matrix_from_rotvec, panda_fk, pose_vector, rotation_from_matrix
+from tactool.core.sync import (
     NS,
     SyncSettings,
     choose_times,
@@ -13,8 +14,7 @@ from tactool.sync import (
     interpolate_rotations,
     make_grid,
     nearest,
-    quat_from_matrix,
-    rotvec_from_quat,
+    unwrapped_rotvecs,
 )
 
 
@@ -78,24 +78,43 @@ def test_interpolate_and_hold() -> None:
 def test_fk_home_and_rotations() -> None:
     t = panda_fk(Q_HOME)
     np.testing.assert_allclose(t[:3, 3], [0.3069, 0.0, 0.4869], atol=2e-4)
+    v = pose_vector(t)
+    assert v.shape == (6,)
+    np.testing.assert_allclose(Rotation.from_rotvec(v[3:]).as_matrix(), t[:3, :3], atol=1e-12)
     rng = np.random.default_rng(0)
-    for _ in range(20):
-        v = rng.normal(size=3)
-        v *= rng.uniform(0, np.pi) / np.linalg.norm(v)
-        r = matrix_from_rotvec(v)
-        np.testing.assert_allclose(matrix_from_rotvec(rotvec_from_matrix(r)), r, atol=1e-9)
-        q = quat_from_matrix(r)
-        np.testing.assert_allclose(matrix_from_rotvec(rotvec_from_quat(q[None])[0]), r, atol=1e-9)
-    assert pose_vector(t).shape == (6,)
+    rv = rng.normal(size=(20, 3))
+    rv *= rng.uniform(0, np.pi, (20, 1)) / np.linalg.norm(rv, axis=1, keepdims=True)
+    mats = np.stack([matrix_from_rotvec(x) for x in rv])
+    np.testing.assert_allclose(mats, Rotation.from_rotvec(rv).as_matrix(), atol=1e-12)
+    rot = rotation_from_matrix(mats)
+    np.testing.assert_allclose(rot.as_matrix(), mats, atol=1e-9)
+    # scalar-last, the hemisphere of w >= 0
+    np.testing.assert_allclose(rot.as_quat(), Rotation.from_rotvec(rv).as_quat(canonical=True), atol=1e-9)
 
 
-def test_slerp_midpoint_and_unwrap() -> None:
-    r0, r1 = matrix_from_rotvec([0, 0, 0.0]), matrix_from_rotvec([0, 0, 1.0])
-    q = np.stack([quat_from_matrix(r0), quat_from_matrix(r1)])
-    out = interpolate_rotations(np.array([0, 10]), q, np.array([5]))
-    np.testing.assert_allclose(rotvec_from_quat(out)[0], [0, 0, 0.5], atol=1e-9)
+def test_slerp_midpoint_hold_and_short_way() -> None:
+    rot = Rotation.from_rotvec([[0, 0, 0.0], [0, 0, 1.0]])
+    out = unwrapped_rotvecs(interpolate_rotations(np.array([0, 10]), rot, np.array([-5, 5, 10, 15])))
+    np.testing.assert_allclose(out, np.array([[0, 0, 0], [0, 0, 0.5], [0, 0, 1], [0, 0, 1]]), atol=1e-12)
+    # the same rotations from quaternions of opposite signs (x, y, z, w): slerp still takes the short way
+    q = Rotation.from_quat([[0, 0, 0, 1.0], -Rotation.from_rotvec([0, 0, 1.0]).as_quat()])
+    mid = interpolate_rotations(np.array([0, 10]), q, np.array([5]))
+    np.testing.assert_allclose(mid.as_rotvec()[0], [0, 0, 0.5], atol=1e-12)
+    # unsorted times; a repeated stamp starts its segment from the later sample
+    t = np.array([20, 0, 10, 10])
+    r = Rotation.from_rotvec([[0, 0, 0.4], [0, 0, 0.0], [0, 0, 0.1], [0, 0, 0.2]])
+    got = interpolate_rotations(t, r, np.array([5, 10, 15])).as_rotvec()[:, 2]
+    np.testing.assert_allclose(got, [0.05, 0.2, 0.3], atol=1e-12)
+    one = interpolate_rotations(np.array([3]), r[:1], np.array([0, 5]))
+    np.testing.assert_allclose(one.as_rotvec(), [[0, 0, 0.4]] * 2, atol=1e-12)
+
+
+def test_unwrap_near_pi() -> None:
     # rotations about x near pi: the unwrapped vectors stay continuous instead of flipping sign
     angles = np.linspace(np.pi - 0.05, np.pi + 0.05, 11)
-    quats = np.stack([quat_from_matrix(matrix_from_rotvec([a, 0, 0])) for a in angles])
-    rv = rotvec_from_quat(quats)
+    rv = unwrapped_rotvecs(rotation_from_matrix(np.stack([matrix_from_rotvec([a, 0, 0]) for a in angles])))
     assert np.abs(np.diff(rv, axis=0)).max() < 0.02
+    np.testing.assert_allclose(rv[:, 0], angles, atol=1e-9)
+    # the identity has no axis: the next vector is taken as it comes
+    rv = unwrapped_rotvecs(Rotation.from_rotvec([[0, 0, 0.0], [0, 0, 3.0], [0, 0, -3.0]]))
+    np.testing.assert_allclose(rv[:, 2], [0.0, 3.0, 2 * np.pi - 3.0], atol=1e-12)

@@ -10,14 +10,14 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pandas as pd
 import pytest
 
-from tactool.gate import frame_delta, gate
-from tactool.kinematics import panda_fk
+from tactool.core.gate import frame_delta, gate
+from tactool.core.kinematics import panda_fk
 from tactool.synth import FORMATS, TASKS, SynthConfig, episode_truth, write_logs
+from tests.helpers import imdecode, imread
 
 SECONDS = 3.0
 SCALE = 0.25
@@ -55,8 +55,9 @@ def read_log(path: Path, fmt: str, topics: set[str] | None = None) -> Msgs:
         from mcap_ros2.decoder import DecoderFactory
 
         with path.open("rb") as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            for schema, ch, msg, dec in reader.iter_decoded_messages(topics=None if topics is None else list(topics)):
+            mcap_reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+            wanted = None if topics is None else list(topics)
+            for schema, ch, msg, dec in mcap_reader.iter_decoded_messages(topics=wanted):
                 out[ch.topic].append((msg.log_time, schema.name if schema else "", dec))
     return out
 
@@ -172,14 +173,14 @@ def test_compressed_cameras(tmp_path: Path) -> None:
             assert lst[0][1] == "sensor_msgs/msg/CompressedImage"
             m = lst[0][2]
             assert m.format == "rgb8; jpeg compressed bgr8"
-            img = cv2.imdecode(np.frombuffer(bytes(m.data), np.uint8), cv2.IMREAD_COLOR)
+            img = imdecode(bytes(m.data))
             assert img.shape == (120, 160, 3)
         assert msgs[TAC[0]][0][2].encoding == "bgr8"
     (folder,) = write_logs(tmp_path / "folder", SynthConfig(format="folder", seconds=1.0, scale=SCALE,
                                                             compressed=True))
     jpgs = sorted((folder / "wrist").glob("*.jpg"))
     assert len(jpgs) == len(pd.read_csv(folder / "wrist" / "timestamps.csv")) > 25
-    assert cv2.imread(str(jpgs[0])).shape == (120, 160, 3)
+    assert imread(jpgs[0]).shape == (120, 160, 3)
     assert not list((folder / "tactile_left").glob("*.jpg"))  # tactile stays lossless
 
 
@@ -193,7 +194,7 @@ def test_folder_format(logs: dict[str, Path]) -> None:
         files = sorted((path / name).glob("*.png"))
         assert len(files) == len(ts) and 0.9 * SECONDS * 30 <= len(files) <= SECONDS * 30 + 1
         assert np.all(np.diff(ts["timestamp_ns"]) > 0)
-        assert cv2.imread(str(files[0])).shape == (h, w, 3)
+        assert imread(files[0]).shape == (h, w, 3)
     rs = pd.read_parquet(path / "robot_state.parquet")
     for col in ["timestamp_ns", *(f"q_{i}" for i in range(1, 8)), *(f"dq_{i}" for i in range(1, 8)),
                 "gripper_width", *(f"ee_{r}{c}" for r in range(4) for c in range(4))]:
@@ -217,7 +218,7 @@ def test_formats_carry_the_same_content(logs: dict[str, Path]) -> None:
                                                                               strict=True))
     files = sorted((logs["folder"] / "tactile_left").glob("*.png"))
     for i in (0, len(files) // 2):
-        assert np.array_equal(cv2.imread(str(files[i])), image(ref[TAC[0]][i][2]))
+        assert np.array_equal(imread(files[i]), image(ref[TAC[0]][i][2]))
 
 
 def test_deterministic(tmp_path: Path) -> None:
@@ -296,6 +297,7 @@ def _rho(msgs: Msgs) -> tuple[np.ndarray, np.ndarray]:
     return tl, np.maximum(dl, dr[j])
 
 
+@pytest.mark.slow
 def test_calibration_peel_cucumber(tmp_path: Path) -> None:
     """Full scale, 3 episodes of 10 s, rho from the written frames read back through rosbags: the paper's
     Peel Cucumber statistics (median 1.73e-3, p90 6.08e-3, gate time average 0.48-0.61) and its phases."""

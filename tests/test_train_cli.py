@@ -5,25 +5,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
 from tactool.model.checkpoint import open_run
+from tests.helpers import run_tactool
 
-
-def _run(*args: str, module: tuple[str, ...] = ("-m", "tactool")) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    return subprocess.run([sys.executable, *module, *args], capture_output=True, text=True, check=False, env=env)
+pytestmark = pytest.mark.slow  # each test trains in fresh processes
 
 
 def test_train_resume_and_refusals(small_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     base = ("train", str(small_dataset), "--out", str(run), "--batch", "4", "--log-every", "2", "--side", "16")
-    p = _run(*base, "--steps", "4", "--json", "--quiet")
+    p = run_tactool(*base, "--steps", "4", "--json", "--quiet")
     assert p.returncode == 0, p.stderr
     assert p.stderr == ""
     rep = json.loads(p.stdout)
@@ -34,25 +29,25 @@ def test_train_resume_and_refusals(small_dataset: Path, tmp_path: Path) -> None:
     assert [r.split(",")[0] for r in rows[1:]] == ["2", "4"]
     assert open_run(run).step == 4
 
-    p = _run(*base, "--steps", "6", "--resume", "--json", "--quiet")
+    p = run_tactool(*base, "--steps", "6", "--resume", "--json", "--quiet")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["resumed_from"] == 4 and open_run(run).step == 6
 
-    p = _run(*base, "--steps", "6")
+    p = run_tactool(*base, "--steps", "6")
     assert p.returncode == 1 and p.stderr.count("\n") == 1 and "--resume" in p.stderr and "Traceback" not in p.stderr
-    p = _run(*base, "--steps", "8", "--resume", "--config", "visual-wam")
+    p = run_tactool(*base, "--steps", "8", "--resume", "--config", "visual-wam")
     assert p.returncode == 1 and "was trained with another model config" in p.stderr
-    p = _run("train", str(small_dataset), "--out", str(tmp_path / "x"), "--config", "wam")
+    p = run_tactool("train", str(small_dataset), "--out", str(tmp_path / "x"), "--config", "wam")
     assert p.returncode == 2 and "unknown config 'wam'" in p.stderr
-    p = _run("train", str(tmp_path / "nothing"), "--out", str(tmp_path / "y"))
+    p = run_tactool("train", str(tmp_path / "nothing"), "--out", str(tmp_path / "y"))
     assert p.returncode == 1 and "nothing" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_torchrun_two_processes(small_dataset: Path, tmp_path: Path) -> None:
     run = tmp_path / "ddp"
-    p = _run("--nproc_per_node", "2", "-m", "tactool", "train", str(small_dataset), "--out", str(run), "--steps", "3",
-             "--batch", "2", "--text", "learned", "--log-every", "1", "--json", "--quiet",
-             module=("-m", "torch.distributed.run", "--standalone"))
+    p = run_tactool("--nproc_per_node", "2", "-m", "tactool", "train", str(small_dataset), "--out", str(run),
+                    "--steps", "3", "--batch", "2", "--text", "learned", "--log-every", "1", "--json", "--quiet",
+                    module=("torch.distributed.run", "--standalone"))
     assert p.returncode == 0, p.stderr[-3000:]
     rep = json.loads(p.stdout)  # one report: only rank 0 prints
     assert rep["steps"] == 3 and open_run(run).step == 3
@@ -62,8 +57,8 @@ def test_torchrun_two_processes(small_dataset: Path, tmp_path: Path) -> None:
 def test_ablation_experiment_end_to_end(tmp_path: Path) -> None:
     """The command at a miniature size: it is the numbers of docs/EXPERIMENTS.md at full size."""
     out = tmp_path / "abl"
-    p = _run("experiment", "ablation", "--out", str(out), "--steps", "3", "--train-episodes", "2",
-             "--val-episodes", "1", "--seconds", "2", "--batch", "4", "--seeds", "0", "--json")
+    p = run_tactool("experiment", "ablation", "--out", str(out), "--steps", "3", "--train-episodes", "2",
+                    "--val-episodes", "1", "--seconds", "2", "--batch", "4", "--seeds", "0", "--json")
     assert p.returncode == 0, p.stderr[-3000:]
     res = json.loads(p.stdout)
     assert [r["variant"] for r in res["rows"]] == ["visual-wam", "vt-wam", "vt-wam-bias"]

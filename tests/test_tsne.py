@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,12 +12,11 @@ import pytest
 from tactool.errors import TactoolError
 from tactool.latent.run import TsneRun, run_tsne
 from tactool.latent.tsne import TsneOptions, embed, representatives
+from tests.helpers import imread, run_tactool
 
 
 def _colours(png: Path) -> int:
-    import cv2
-
-    img = cv2.imread(str(png))
+    img = imread(png)
     return len(np.unique(img.reshape(-1, 3)[::7], axis=0))
 
 
@@ -50,6 +47,7 @@ def test_representative_sits_inside_its_own_label() -> None:
     assert abs(xy[rep["a"], 0]) > 5 and abs(xy[rep["b"], 0]) < 3
 
 
+@pytest.mark.slow
 def test_tsne_of_a_dataset(small_dataset: Path, tmp_path: Path) -> None:
     out = tmp_path / "t"
     opts = TsneRun(label="phase", encoder="pixels", tsne=TsneOptions(seed=0, max_points=300))
@@ -69,22 +67,20 @@ def test_tsne_of_a_dataset(small_dataset: Path, tmp_path: Path) -> None:
     assert again["computed"] == 0  # every latent from the cache
 
 
+@pytest.mark.slow
 def test_tsne_cli_from_latents_file(small_dataset: Path, tmp_path: Path) -> None:
     lat = tmp_path / "pix.parquet"
-    base = [sys.executable, "-m", "tactool"]
-    p = subprocess.run([*base, "latent", "encode", str(small_dataset), "--encoder", "pixels", "--out", str(lat),
-                        "--every", "2", "--json"], capture_output=True, text=True, check=False)
+    p = run_tactool("latent", "encode", str(small_dataset), "--encoder", "pixels", "--out", str(lat), "--every", "2",
+                    "--json")
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["rows"] > 100
-    p = subprocess.run([*base, "tsne", str(lat), "--out", str(tmp_path / "t"), "--label",
-                        "observation.contact.gate", "--json", "-q"], capture_output=True, text=True, check=False)
+    p = run_tactool("tsne", str(lat), "--out", str(tmp_path / "t"), "--label", "observation.contact.gate", "--json",
+                    "-q")
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout)
     emb = pq.read_table(s["files"]["embedding"]).to_pandas()
     assert emb["label"].dtype.kind == "f" and emb["label"].between(0.15, 1.0).all()  # the gate, continuous
-    p = subprocess.run([*base, "tsne", str(tmp_path / "nothing"), "--out", str(tmp_path / "t2")],
-                       capture_output=True, text=True, check=False)
+    p = run_tactool("tsne", str(tmp_path / "nothing"), "--out", str(tmp_path / "t2"))
     assert p.returncode == 1 and "neither a LeRobot dataset" in p.stderr and "Traceback" not in p.stderr
-    p = subprocess.run([*base, "tsne", str(small_dataset), "--out", str(tmp_path / "t3"), "--encoder", "wan"],
-                       capture_output=True, text=True, check=False)
+    p = run_tactool("tsne", str(small_dataset), "--out", str(tmp_path / "t3"), "--encoder", "wan")
     assert p.returncode == 1 and "--weights" in p.stderr and "Traceback" not in p.stderr

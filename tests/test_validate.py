@@ -16,8 +16,9 @@ import pytest
 from typer.testing import CliRunner
 
 from tactool.cli import app
-from tactool.curate.validate import NOT_TACTOOL, Report, validate
 from tactool.errors import DatasetError
+from tactool.validate import NOT_TACTOOL, validate
+from tests.helpers import lerobot_dataset
 
 runner = CliRunner()
 DATA = "data/chunk-000/file-000.parquet"
@@ -189,7 +190,6 @@ def datasets(small_dataset: Path, lossless_dataset: Path) -> dict[bool, Path]:
 def test_clean_dataset_has_no_problems(small_dataset: Path) -> None:
     seen: list[str] = []
     report = validate(small_dataset, progress=lambda check, done, total: seen.append(check))
-    assert isinstance(report, Report)
     assert report.problems == [], [p.message for p in report.problems]
     assert report.tactool and report.episodes == [0, 1, 2, 3] and report.frames > 400
     assert {"load", "features", "profile", "rows", "videos", "finite", "stats", "gate", "phases", "manifest",
@@ -293,22 +293,15 @@ def test_unreadable_info_is_one_problem_and_the_rest_skipped(tmp_path: Path) -> 
 
 def _plain_lerobot_dataset(root: Path) -> Path:
     """Two episodes written by lerobot itself: no tactool sidecars, no images, no contact features."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from tactool.dataset.lerobot_compat import video_backend
-
     features = {"observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
                 "action": {"dtype": "float32", "shape": (2,), "names": ["vx", "vy"]}}
-    ds = LeRobotDataset.create(repo_id="local/plain", fps=10, features=features, root=root, robot_type="other",
-                               use_videos=False, video_backend=video_backend())
     rng = np.random.default_rng(0)
-    for n in (12, 7):
-        for _ in range(n):
-            ds.add_frame({"observation.state": rng.normal(size=3).astype(np.float32),
-                          "action": rng.normal(size=2).astype(np.float32), "task": "reach"})
-        ds.save_episode()
-    ds.finalize()
-    return root
+
+    def frame(_: int) -> dict[str, Any]:
+        return {"observation.state": rng.normal(size=3).astype(np.float32),
+                "action": rng.normal(size=2).astype(np.float32), "task": "reach"}
+
+    return lerobot_dataset(root, features, (12, 7), frame, repo_id="local/plain", fps=10, use_videos=False)
 
 
 def test_lerobot_dataset_not_written_by_tactool(tmp_path: Path) -> None:

@@ -21,6 +21,7 @@ from tactool.cli import app
 from tactool.dataset.reader import episodes_table, read_columns
 from tactool.viz.content import from_dataset, from_log
 from tactool.viz.session import save
+from tests.helpers import free_port, imdecode
 
 runner = CliRunner()
 
@@ -82,7 +83,7 @@ def test_dataset_episode_round_trip(small_dataset: Path, tmp_path: Path) -> None
     for cam in ("/cameras/third_person", "/cameras/wrist", "/tactile/left", "/tactile/right"):
         assert tables[cam].num_rows == n
         blob = _blobs(tables[f"static:{cam}"], "AssetVideo:blob")[0]
-        with av.open(io.BytesIO(blob)) as c:
+        with av.open(io.BytesIO(blob), "r") as c:
             assert c.streams.video[0].codec_context.name in ("libdav1d", "av1", "libaom-av1")
             assert sum(1 for _ in c.demux(c.streams.video[0]) if _.size) == n
     for diff in ("/tactile/left_diff", "/tactile/right_diff"):
@@ -131,17 +132,11 @@ def test_cli_view(small_dataset: Path, tmp_path: Path) -> None:
     r = runner.invoke(app, ["view", str(small_dataset), "-e", "9", "--save", str(tmp_path / "x.rrd")])
     assert r.exit_code == 1 and "no episode 9" in str(r.exception) and not (tmp_path / "x.rrd").exists()
     r = runner.invoke(app, ["view", str(small_dataset), "--save", str(tmp_path / "y.rrd"), "--serve"])
-    assert r.exit_code == 1 and "choose one" in str(r.exception)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    assert r.exit_code == 2 and "choose one" in r.output  # a usage error
 
 
 def test_serve_binds_localhost(small_dataset: Path) -> None:
-    port, web = _free_port(), _free_port()
+    port, web = free_port(), free_port()
     p = subprocess.Popen([sys.executable, "-m", "tactool", "view", str(small_dataset), "--serve", "--port",
                           str(port), "--web-port", str(web), "--no-diff", "--json"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -164,7 +159,6 @@ def test_serve_binds_localhost(small_dataset: Path) -> None:
 def test_unplayable_codec_falls_back_to_frames(small_dataset: Path, tmp_path: Path,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
     """Where the viewer cannot play the stored codec, frames are decoded and sent as JPEG images."""
-    import cv2
 
     from tactool.dataset.frames import episode_frames
     from tactool.viz import content
@@ -176,5 +170,5 @@ def test_unplayable_codec_falls_back_to_frames(small_dataset: Path, tmp_path: Pa
     blobs = _blobs(tables["/cameras/wrist"], "EncodedImage:blob")
     frames = list(episode_frames(small_dataset, "observation.images.wrist", episodes_table(small_dataset)[0]))
     assert len(blobs) == len(frames)
-    shown = cv2.imdecode(np.frombuffer(blobs[10], np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+    shown = imdecode(blobs[10])[..., ::-1]
     assert np.abs(shown.astype(int) - frames[10]).mean() < 3  # the same frame, through JPEG

@@ -64,6 +64,10 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for
 
 
 def main() -> None:
+    """Exit status: 2 for a malformed command line (typer prints the usage: a bad choice or number, flags that
+    contradict each other; commands raise tactool.cli.common.usage_error), 1 for data that cannot be used (a
+    TactoolError, printed as one line: a log or dataset that cannot be read or fails its checks, a refused
+    overwrite), 130 after Ctrl-C."""
     from tactool.errors import TactoolError, one_line
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tactool never reaches a model hub

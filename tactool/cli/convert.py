@@ -4,12 +4,25 @@ of a datatrove executor (this machine, or a Slurm cluster) and aggregated."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import ConvertProgress, console, err_console, preload_lerobot, print_json, progress_bar
+from tactool.choices import ActionMode, Executor, StampPolicy, TactileStorage
+from tactool.cli.common import (
+    ConvertProgress,
+    JsonOpt,
+    MappingOpt,
+    OverwriteOpt,
+    QuietOpt,
+    console,
+    err_console,
+    preload_lerobot,
+    print_json,
+    progress_bar,
+    usage_error,
+)
 
 if TYPE_CHECKING:
     from rich.progress import Progress
@@ -17,52 +30,46 @@ if TYPE_CHECKING:
     from tactool.convert import ConvertOptions
 
 # The options that decide what an episode holds, shared by `convert` and `cluster convert`.
-MAPPING = typer.Option(None, "--mapping", "-m", help="Topic -> role mapping file (YAML/JSON).")
-TASK = typer.Option(None, "--task", help="Language instruction for every episode.")
-ACTION = typer.Option("ee-next", "--action", help="ee-next | joint-next | spacemouse")
-TACTILE_STORAGE = typer.Option("video", "--tactile-storage", help="video (lossy, small) | image (lossless PNG)")
-VCODEC = typer.Option("libsvtav1", "--vcodec", help="Video codec (lerobot's default is libsvtav1).")
-CRF = typer.Option(None, "--crf", help="Codec quality (default: lerobot's).")
-GATE_RESIZE = typer.Option(None, "--gate-resize", help="Compute rho on frames resized to N x N (the authors' code "
-                                                       "uses 224); default: raw frames.")
-GATE_PARAMS = typer.Option(None, "--gate-params", help="Gate parameters file from `tactool gate calibrate --write` "
-                                                       "(default: the paper's m, s); recorded in the manifest.")
-STAMPS = typer.Option("auto", "--stamps", help="auto (header when sane) | header | log")
-TOLERANCE_MS = typer.Option(25.0, "--tolerance-ms",
-                            help="Nearest-frame distance beyond which a grid frame counts as a gap.")
-SALVAGE = typer.Option(False, "--salvage", help="Convert the complete part of truncated MCAP files and ROS1 bags "
-                                                "(what was cut goes in the episode metadata).")
-AS_JSON = typer.Option(False, "--json", help="Print the result as JSON.")
-QUIET = typer.Option(False, "--quiet", "-q", help="No progress bar.")
+TaskOpt = Annotated[str | None, typer.Option("--task", help="Language instruction for every episode.")]
+ActionOpt = Annotated[ActionMode, typer.Option("--action", help="The action of a frame: the next end-effector "
+                                               "pose, the next joint positions, or the SpaceMouse command.")]
+TactileStorageOpt = Annotated[TactileStorage, typer.Option("--tactile-storage", help="video (lossy, small) or "
+                                                           "image (lossless PNG).")]
+VcodecOpt = Annotated[str, typer.Option("--vcodec", help="Video codec (lerobot's default is libsvtav1).")]
+CrfOpt = Annotated[int | None, typer.Option("--crf", help="Codec quality (default: lerobot's).")]
+GateResizeOpt = Annotated[int | None, typer.Option("--gate-resize", help="Compute rho on frames resized to N x N "
+                                                   "(the authors' code uses 224); default: raw frames.")]
+GateParamsOpt = Annotated[Path | None, typer.Option("--gate-params", help="Gate parameters file from `tactool "
+                                                    "gate calibrate --write` (default: the paper's m, s); recorded "
+                                                    "in the manifest.")]
+StampsOpt = Annotated[StampPolicy, typer.Option("--stamps", help="Message times: auto (header stamps when sane), "
+                                                "header or log.")]
+ToleranceOpt = Annotated[float, typer.Option("--tolerance-ms", help="Nearest-frame distance beyond which a grid "
+                                             "frame counts as a gap.")]
+SalvageOpt = Annotated[bool, typer.Option("--salvage", help="Convert the complete part of truncated MCAP files "
+                                          "and ROS1 bags (what was cut goes in the episode metadata).")]
+LogsArg = Annotated[list[Path], typer.Argument(help="Log files, bag folders, or folders that hold logs.")]
 
 
-def _options(mapping: Path | None, task: str | None, action: str, tactile_storage: str, vcodec: str,
-             crf: int | None, gate_resize: int | None, gate_params: Path | None, stamps: str, tolerance_ms: float,
-             salvage: bool, **rest: Any) -> ConvertOptions:
-    """Checked conversion options; a bad value fails here, before lerobot loads or any log is read."""
+def _options(mapping: Path | None, task: str | None, action: ActionMode, tactile_storage: TactileStorage,
+             vcodec: str, crf: int | None, gate_resize: int | None, gate_params: Path | None, stamps: StampPolicy,
+             tolerance_ms: float, salvage: bool, **rest: Any) -> ConvertOptions:
+    """Checked conversion options; a bad file fails here, before lerobot loads or any log is read."""
+    from tactool.contact.params_file import load_params_file
     from tactool.convert import ConvertOptions
+    from tactool.core.gate import GateParams
+    from tactool.core.sync import SyncSettings
     from tactool.dataset.writer import WriterOptions
-    from tactool.errors import TactoolError
-    from tactool.gate import GateParams
-    from tactool.gating.params_file import load_params_file
-    from tactool.ingest import ACTION_MODES
-    from tactool.sync import SyncSettings
 
-    if action not in ACTION_MODES:
-        raise TactoolError(f"--action {action!r}: choose one of {', '.join(ACTION_MODES)}")
-    if tactile_storage not in ("video", "image"):
-        raise TactoolError(f"--tactile-storage {tactile_storage!r}: choose video or image")
-    if stamps not in ("auto", "header", "log"):
-        raise TactoolError(f"--stamps {stamps!r}: choose auto, header or log")
     gparams, calibration = load_params_file(gate_params) if gate_params else (GateParams(), None)
     if mapping is not None:
         from tactool.mapping import load_mapping_file
 
         load_mapping_file(mapping)  # a bad mapping file fails now, not after lerobot has loaded
     return ConvertOptions(
-        mapping_file=mapping, task=task, action_mode=action,  # type: ignore[arg-type]
-        sync=SyncSettings(stamp_policy=stamps, image_tolerance_ms=tolerance_ms),  # type: ignore[arg-type]
-        writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,  # type: ignore[arg-type]
+        mapping_file=mapping, task=task, action_mode=action,
+        sync=SyncSettings(stamp_policy=stamps, image_tolerance_ms=tolerance_ms),
+        writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,
                              gate=gparams, gate_calibration=calibration, gate_resize=gate_resize,
                              overwrite=rest.get("overwrite", False)),
         resume=rest.get("resume", False), append=rest.get("append", False), salvage=salvage,
@@ -103,30 +110,30 @@ class PoolProgress:
 
 
 def convert(
-    logs: list[Path] = typer.Argument(..., help="Log files, bag folders, or folders that hold logs."),
-    out: Path = typer.Option(..., "--out", "-o", help="Dataset folder to create."),
-    mapping: Path | None = MAPPING,
-    task: str | None = TASK,
-    action: str = ACTION,
-    tactile_storage: str = TACTILE_STORAGE,
-    vcodec: str = VCODEC,
-    crf: int | None = CRF,
-    gate_resize: int | None = GATE_RESIZE,
-    gate_params: Path | None = GATE_PARAMS,
-    stamps: str = STAMPS,
-    tolerance_ms: float = TOLERANCE_MS,
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out (and discard "
-                                                             "what an interrupted run left)."),
-    resume: bool = typer.Option(False, "--resume", help="Finish an interrupted run: logs whose finished episodes "
-                                                       "it left (same content hash) are not converted again."),
-    append: bool = typer.Option(False, "--append", help="Add the logs to the dataset at --out; logs already in "
-                                                       "it (same content hash) are skipped."),
-    salvage: bool = SALVAGE,
-    workers: int = typer.Option(1, "--workers", "-j", min=1, help="Convert this many logs at once, each in a "
-                                "process of its own (the cores are shared among them); the dataset is the same "
-                                "as with one."),
-    as_json: bool = AS_JSON,
-    quiet: bool = QUIET,
+    logs: LogsArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder to create.")],
+    mapping: MappingOpt = None,
+    task: TaskOpt = None,
+    action: ActionOpt = "ee-next",
+    tactile_storage: TactileStorageOpt = "video",
+    vcodec: VcodecOpt = "libsvtav1",
+    crf: CrfOpt = None,
+    gate_resize: GateResizeOpt = None,
+    gate_params: GateParamsOpt = None,
+    stamps: StampsOpt = "auto",
+    tolerance_ms: ToleranceOpt = 25.0,
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset at --out (and discard "
+                                            "what an interrupted run left).")] = False,
+    resume: Annotated[bool, typer.Option("--resume", help="Finish an interrupted run: logs whose finished episodes "
+                                         "it left (same content hash) are not converted again.")] = False,
+    append: Annotated[bool, typer.Option("--append", help="Add the logs to the dataset at --out; logs already in "
+                                         "it (same content hash) are skipped.")] = False,
+    salvage: SalvageOpt = False,
+    workers: Annotated[int, typer.Option("--workers", "-j", min=1, help="Convert this many logs at once, each in a "
+                                         "process of its own (the cores are shared among them); the dataset is "
+                                         "the same as with one.")] = 1,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Convert ROS1/ROS2 bags, MCAP files and folders into a LeRobot v3.0 dataset with the contact gate.
 
@@ -153,7 +160,7 @@ def convert(
     from tactool.errors import TactoolError
 
     if overwrite and append:
-        raise TactoolError("--overwrite and --append: choose one")
+        raise usage_error("choose one", "--overwrite", "--append")
     if out.exists() and not (overwrite or append or resume):
         raise TactoolError(f"{out} already exists (use --overwrite to replace it, or --append to add to it)")
     found = _found(logs)
@@ -199,46 +206,46 @@ cluster_app = typer.Typer(
 
 @cluster_app.command("convert")
 def cluster_convert(
-    logs: list[Path] = typer.Argument(..., help="Log files, bag folders, or folders that hold logs."),
-    out: Path = typer.Option(..., "--out", "-o", help="Dataset folder the shards are aggregated into."),
-    workdir: Path = typer.Option(..., "--workdir", "-w", help="Work folder: the plan, the shard datasets and the "
-                                 "engine's logs (on a cluster: a filesystem every node sees)."),
-    executor: str = typer.Option("local", "--executor", "-e", help="local (processes on this machine) | slurm "
-                                 "(a job array, and the aggregate as a job after it)."),
-    tasks: int | None = typer.Option(None, "--tasks", "-t", min=1, help="Number of tasks (shards); task r gets "
-                                     "the r-th contiguous block of the logs (default: one per log; a rerun keeps "
-                                     "the work folder's)."),
-    workers_per_task: int = typer.Option(1, "--workers-per-task", min=1,
-                                         help="Processes each task converts with (convert --workers)."),
-    concurrency: int | None = typer.Option(None, "--concurrency", min=1, help="Tasks running at once (local: "
-                                           "cores / workers per task; slurm: no limit)."),
-    mapping: Path | None = MAPPING,
-    task: str | None = TASK,
-    action: str = ACTION,
-    tactile_storage: str = TACTILE_STORAGE,
-    vcodec: str = VCODEC,
-    crf: int | None = CRF,
-    gate_resize: int | None = GATE_RESIZE,
-    gate_params: Path | None = GATE_PARAMS,
-    stamps: str = STAMPS,
-    tolerance_ms: float = TOLERANCE_MS,
-    salvage: bool = SALVAGE,
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out."),
-    slurm_partition: str | None = typer.Option(None, "--slurm-partition", help="Slurm partition (required "
-                                               "with --executor slurm)."),
-    slurm_time: str = typer.Option("04:00:00", "--slurm-time", help="Time limit of each task."),
-    slurm_cpus: int = typer.Option(4, "--slurm-cpus-per-task", min=1, help="CPUs of each task."),
-    slurm_mem: int = typer.Option(2, "--slurm-mem-per-cpu-gb", min=1, help="Memory per CPU, GB."),
-    slurm_qos: str = typer.Option("", "--slurm-qos", help="Slurm QOS (default: the cluster's)."),
-    slurm_job_name: str = typer.Option("tactool", "--slurm-job-name", help="Job name prefix."),
-    slurm_env: str | None = typer.Option(None, "--slurm-env-command", help="Shell line that sets up the "
-                                         "environment in each job (modules, conda)."),
-    slurm_venv: str | None = typer.Option(None, "--slurm-venv", help="activate script sourced in each job "
-                                          "(default: this interpreter's virtual environment)."),
-    slurm_args: list[str] = typer.Option([], "--slurm-sbatch-arg", help="Extra sbatch option KEY=VALUE "
-                                         "(repeatable), e.g. account=myproj."),
-    as_json: bool = AS_JSON,
-    quiet: bool = QUIET,
+    logs: LogsArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder the shards are aggregated into.")],
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Work folder: the plan, the shard datasets and "
+                                          "the engine's logs (on a cluster: a filesystem every node sees).")],
+    executor: Annotated[Executor, typer.Option("--executor", "-e", help="local (processes on this machine) or "
+                                               "slurm (a job array, and the aggregate as a job after it).")] = "local",
+    tasks: Annotated[int | None, typer.Option("--tasks", "-t", min=1, help="Number of tasks (shards); task r gets "
+                                              "the r-th contiguous block of the logs (default: one per log; a rerun "
+                                              "keeps the work folder's).")] = None,
+    workers_per_task: Annotated[int, typer.Option("--workers-per-task", min=1, help="Processes each task converts "
+                                                  "with (convert --workers).")] = 1,
+    concurrency: Annotated[int | None, typer.Option("--concurrency", min=1, help="Tasks running at once (local: "
+                                                    "cores / workers per task; slurm: no limit).")] = None,
+    mapping: MappingOpt = None,
+    task: TaskOpt = None,
+    action: ActionOpt = "ee-next",
+    tactile_storage: TactileStorageOpt = "video",
+    vcodec: VcodecOpt = "libsvtav1",
+    crf: CrfOpt = None,
+    gate_resize: GateResizeOpt = None,
+    gate_params: GateParamsOpt = None,
+    stamps: StampsOpt = "auto",
+    tolerance_ms: ToleranceOpt = 25.0,
+    salvage: SalvageOpt = False,
+    overwrite: OverwriteOpt = False,
+    slurm_partition: Annotated[str | None, typer.Option("--slurm-partition", help="Slurm partition (required with "
+                                                        "--executor slurm).")] = None,
+    slurm_time: Annotated[str, typer.Option("--slurm-time", help="Time limit of each task.")] = "04:00:00",
+    slurm_cpus: Annotated[int, typer.Option("--slurm-cpus-per-task", min=1, help="CPUs of each task.")] = 4,
+    slurm_mem: Annotated[int, typer.Option("--slurm-mem-per-cpu-gb", min=1, help="Memory per CPU, GB.")] = 2,
+    slurm_qos: Annotated[str, typer.Option("--slurm-qos", help="Slurm QOS (default: the cluster's).")] = "",
+    slurm_job_name: Annotated[str, typer.Option("--slurm-job-name", help="Job name prefix.")] = "tactool",
+    slurm_env: Annotated[str | None, typer.Option("--slurm-env-command", help="Shell line that sets up the "
+                                                  "environment in each job (modules, conda).")] = None,
+    slurm_venv: Annotated[str | None, typer.Option("--slurm-venv", help="activate script sourced in each job "
+                                                   "(default: this interpreter's virtual environment).")] = None,
+    slurm_args: Annotated[list[str] | None, typer.Option("--slurm-sbatch-arg", help="Extra sbatch option "
+                                                         "KEY=VALUE (repeatable), e.g. account=myproj.")] = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Convert logs as datatrove tasks, each into a shard dataset, then aggregate the shards in order.
 
@@ -254,27 +261,25 @@ def cluster_convert(
 
       tactool cluster status --workdir work
     """
-    from tactool.errors import TactoolError
     from tactool.scale.engine import SlurmOptions, run_local, submit_slurm
 
-    if executor not in ("local", "slurm"):
-        raise TactoolError(f"--executor {executor!r}: choose local or slurm")
     if executor == "slurm" and not slurm_partition:
-        raise TactoolError("--executor slurm needs --slurm-partition")
+        raise usage_error("--executor slurm needs --slurm-partition", "--slurm-partition")
     extra = {}
-    for kv in slurm_args:
+    for kv in slurm_args or []:
         key, sep, value = kv.partition("=")
         if not sep or not key:
-            raise TactoolError(f"--slurm-sbatch-arg {kv!r}: expected KEY=VALUE")
+            raise usage_error(f"{kv!r}: expected KEY=VALUE", "--slurm-sbatch-arg")
         extra[key.lstrip("-")] = value
     found = _found(logs)
     opts = _options(mapping.resolve() if mapping else None, task, action, tactile_storage, vcodec, crf,
                     gate_resize, gate_params, stamps, tolerance_ms, salvage)  # tasks may run in another folder
     if executor == "local":
         preload_lerobot(quiet or as_json)
-        with progress_bar(quiet or as_json) as bar, _TasksDone(bar, workdir, quiet or as_json):
+        with progress_bar(quiet or as_json) as bar:
             run = run_local(found, out, workdir, opts, tasks=tasks, workers_per_task=workers_per_task,
-                            concurrency=concurrency, overwrite=overwrite)
+                            concurrency=concurrency, overwrite=overwrite,
+                            progress=None if quiet or as_json else _TasksDone(bar))
     else:
         assert slurm_partition is not None
         slurm = SlurmOptions(partition=slurm_partition, time=slurm_time, cpus_per_task=slurm_cpus,
@@ -308,10 +313,11 @@ def cluster_convert(
 
 @cluster_app.command("aggregate")
 def cluster_aggregate(
-    workdir: Path = typer.Option(..., "--workdir", "-w", help="Work folder of `tactool cluster convert`."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Dataset folder (default: the one the plan names)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset at --out."),
-    as_json: bool = AS_JSON,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Work folder of `tactool cluster convert`.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Dataset folder (default: the one the plan "
+                                             "names).")] = None,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """Aggregate the shard datasets of a work folder into one dataset (what the last job of a run does).
 
@@ -339,8 +345,8 @@ def cluster_aggregate(
 
 @cluster_app.command("status")
 def cluster_status(
-    workdir: Path = typer.Option(..., "--workdir", "-w", help="Work folder of `tactool cluster convert`."),
-    as_json: bool = AS_JSON,
+    workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Work folder of `tactool cluster convert`.")],
+    as_json: JsonOpt = False,
 ) -> None:
     """Where a cluster run stands: each task's state (done, partial, missing), its episodes and rejected logs.
 
@@ -368,34 +374,13 @@ def cluster_status(
 
 
 class _TasksDone:
-    """A bar of the tasks whose shard is done, read from the work folder while the executor runs."""
+    """A bar of the tasks whose shard is done (tactool.scale.engine's task progress)."""
 
-    def __init__(self, bar: Progress, workdir: Path, quiet: bool) -> None:
-        import threading
+    def __init__(self, bar: Progress) -> None:
+        self.bar = bar
+        self.task: Any = None
 
-        self.bar, self.workdir, self.quiet = bar, workdir, quiet
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._poll, daemon=True)
-
-    def _poll(self) -> None:
-        from tactool.scale.cluster import read_plan, report_path
-
-        task = None
-        while not self.stop.wait(0.5):
-            try:
-                plan = read_plan(self.workdir)
-            except Exception:
-                continue  # not written yet
-            if task is None:
-                task = self.bar.add_task(f"{plan.tasks} tasks", total=plan.tasks)
-            done = sum(report_path(self.workdir, r).is_file() for r in range(plan.tasks))
-            self.bar.update(task, completed=done)
-
-    def __enter__(self) -> None:
-        if not self.quiet:
-            self.thread.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        if self.thread.is_alive():
-            self.thread.join()
+    def __call__(self, done: int, tasks: int) -> None:
+        if self.task is None:
+            self.task = self.bar.add_task(f"{tasks} tasks", total=tasks)
+        self.bar.update(self.task, completed=done)

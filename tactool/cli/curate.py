@@ -6,13 +6,25 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
-from tactool.cli.common import console, err_console, print_json, progress_bar
+from tactool.cli.common import (
+    InPlaceOpt,
+    JsonOpt,
+    NewDatasetOpt,
+    OverwriteOpt,
+    QuietOpt,
+    console,
+    err_console,
+    out_or_in_place,
+    print_json,
+    progress_bar,
+    usage_error,
+)
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, help=(
     "Curate datasets: each command writes a new dataset (--out) or replaces its input (--in-place, keeping a "
@@ -23,17 +35,12 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, help=(
     "  tactool curate merge A B C --out M\n\n"
     "  tactool curate label DS --in-place --episode 3 --failure"))
 
-OUT_HELP = "New dataset folder to write (refused if it exists, unless --overwrite)."
-IN_PLACE_HELP = "Replace DATASET, keeping the original as DATASET.backup-<time> beside it."
+DatasetArg = Annotated[Path, typer.Argument(help="tactool LeRobot v3.0 dataset folder.")]
 
 
 def _target(out: Path | None, in_place: bool, dry_run: bool = False) -> None:
-    from tactool.errors import TactoolError
-
-    if dry_run:
-        return
-    if (out is None) == (not in_place):
-        raise TactoolError("give --out NEW_DATASET or --in-place (not both)")
+    if not dry_run:
+        out_or_in_place(out, in_place)
 
 
 @contextmanager
@@ -73,10 +80,10 @@ def _report(res: Any) -> None:
 
 @app.command("filter")
 def filter_cmd(
-    dataset: Path = typer.Argument(..., help="tactool LeRobot v3.0 dataset folder."),
-    out: Path | None = typer.Option(None, "--out", "-o", help=OUT_HELP),
-    in_place: bool = typer.Option(False, "--in-place", help=IN_PLACE_HELP),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
     min_frames: int | None = typer.Option(None, "--min-frames", min=1, help="Drop episodes shorter than N frames."),
     max_frames: int | None = typer.Option(None, "--max-frames", min=1, help="Drop episodes longer than N frames."),
     min_seconds: float | None = typer.Option(None, "--min-seconds", help="Drop episodes shorter than this."),
@@ -96,8 +103,8 @@ def filter_cmd(
     dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be kept and dropped; write nothing."),
     compact: bool = typer.Option(False, "--compact", help="Re-encode video files so dropped episodes leave no "
                                  "unused bytes (lossy; by default videos are kept as they are)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Keep the episodes that pass every criterion; the table says why each other one goes.
 
@@ -151,10 +158,10 @@ def filter_cmd(
 
 @app.command("trim")
 def trim_cmd(
-    dataset: Path = typer.Argument(..., help="tactool LeRobot v3.0 dataset folder."),
-    out: Path | None = typer.Option(None, "--out", "-o", help=OUT_HELP),
-    in_place: bool = typer.Option(False, "--in-place", help=IN_PLACE_HELP),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
     idle_seconds: float = typer.Option(1.0, "--idle-seconds", help="Cut idle heads/tails longer than this."),
     margin_seconds: float = typer.Option(0.2, "--margin-seconds", help="Idle time kept next to the motion."),
     motion_threshold: float = typer.Option(0.05, "--motion-threshold", help="SpaceMouse deflection (of full "
@@ -165,8 +172,8 @@ def trim_cmd(
     dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be cut; write nothing."),
     compact: bool = typer.Option(False, "--compact", help="Re-encode video files without the cut frames "
                                  "(lossy; by default videos are kept and only the episodes' spans move)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Cut idle heads and tails: spans with no commanded motion and no contact longer than --idle-seconds.
 
@@ -213,15 +220,15 @@ def trim_cmd(
 
 @app.command("split")
 def split_cmd(
-    dataset: Path = typer.Argument(..., help="tactool LeRobot v3.0 dataset folder."),
-    out: Path | None = typer.Option(None, "--out", "-o", help=OUT_HELP),
-    in_place: bool = typer.Option(False, "--in-place", help=IN_PLACE_HELP),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
     val: float = typer.Option(0.1, "--val", min=0.0, max=0.99, help="Share of episodes for validation."),
     test: float = typer.Option(0.0, "--test", min=0.0, max=0.99, help="Share of episodes for test."),
     seed: int = typer.Option(0, "--seed", help="Seed of the draw."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Show the split; write nothing."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    as_json: JsonOpt = False,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No output but errors."),
 ) -> None:
     """Split episodes into train / val (/ test), stratified by task, into info.json's "splits".
@@ -234,8 +241,8 @@ def split_cmd(
 
       tactool curate split ds --dry-run --val 0.2
     """
-    from tactool.curate.source import encode_split
     from tactool.curate.split import split_dataset
+    from tactool.dataset.layout import encode_split
 
     _target(out, in_place, dry_run)
     res = split_dataset(dataset, out, val=val, test=test, seed=seed, dry_run=dry_run, in_place=in_place,
@@ -260,11 +267,12 @@ def split_cmd(
 
 @app.command("merge")
 def merge_cmd(
-    datasets: list[Path] = typer.Argument(..., help="Two or more tactool datasets with the same features."),
-    out: Path = typer.Option(..., "--out", "-o", help=OUT_HELP),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    datasets: Annotated[list[Path], typer.Argument(help="Two or more tactool datasets with the same features.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="New dataset folder to write (refused if it exists, "
+                                      "unless --overwrite).")],
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Merge datasets into one: episodes in the order given, tasks united, splits and provenance kept.
 
@@ -294,10 +302,10 @@ def merge_cmd(
 
 @app.command("label")
 def label_cmd(
-    dataset: Path = typer.Argument(..., help="tactool LeRobot v3.0 dataset folder."),
-    out: Path | None = typer.Option(None, "--out", "-o", help=OUT_HELP),
-    in_place: bool = typer.Option(False, "--in-place", help=IN_PLACE_HELP),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
     episode: str | None = typer.Option(None, "--episode", "-e", help="Episode(s) to label: 3, or 3,5, or 2:6."),
     success: bool = typer.Option(False, "--success", help="Label them successful."),
     failure: bool = typer.Option(False, "--failure", help="Label them failed."),
@@ -306,8 +314,8 @@ def label_cmd(
     note: str | None = typer.Option(None, "--note", help="Add a note to them."),
     csv_file: Path | None = typer.Option(None, "--csv", help="CSV with columns episode,success,task,notes "
                                          "(empty cells change nothing; success: true/false/unlabeled)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Set success labels, tasks or notes per episode, from the command line or a CSV.
 
@@ -323,18 +331,17 @@ def label_cmd(
     """
     from tactool.curate.label import Change, label_dataset, read_csv
     from tactool.curate.source import load, parse_episodes
-    from tactool.errors import TactoolError
 
     _target(out, in_place)
     flags = [n for n, on in (("success", success), ("failure", failure), ("unlabeled", unlabeled)) if on]
     if len(flags) > 1:
-        raise TactoolError("give one of --success, --failure, --unlabeled")
+        raise usage_error("give one of them", "--success", "--failure", "--unlabeled")
+    if episode is None and (flags or task is not None or note is not None):
+        raise usage_error("--success/--failure/--unlabeled, --task and --note need --episode", "--episode")
     changes = read_csv(csv_file) if csv_file is not None else []
     if episode is not None:
         eps = parse_episodes(episode, load(dataset).n, dataset, "--episode")
         changes += [Change(e, flags[0] if flags else None, task, note) for e in eps]
-    elif flags or task is not None or note is not None:
-        raise TactoolError("--success/--failure/--unlabeled, --task and --note need --episode")
     with _progress(quiet or as_json, f"label {dataset.name}") as say:
         res = label_dataset(dataset, out, changes, in_place=in_place, overwrite=overwrite, progress=say)
     rows: list[dict[str, Any]] = [

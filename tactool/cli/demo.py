@@ -1,28 +1,37 @@
-"""`tactool demo`: the whole flow on synthetic logs, printing where everything went."""
+"""`tactool demo`: the whole flow on synthetic logs (tactool.demo), printing where everything went."""
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.markup import escape
 
-from tactool.cli.common import ConvertProgress, console, err_console, preload_lerobot, print_json, progress_bar
+from tactool.choices import LogFormat
+from tactool.cli.common import (
+    ConvertProgress,
+    JsonOpt,
+    QuietOpt,
+    StageBars,
+    console,
+    preload_lerobot,
+    print_json,
+    progress_bar,
+)
 
-MARKER = ".tactool-demo"
-DEMO_VAE_EPOCHS = 10  # enough for the demo's clusters, and about a minute on two cores
-DEMO_TRAIN_STEPS = 60  # a tiny world model: seconds on two cores; shows the flow, not a good policy
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 
 def demo(
-    out: Path = typer.Option(Path("tactool-demo"), "--out", "-o", help="Folder for the demo's outputs."),
-    episodes: int = typer.Option(3, "--episodes", "-n", min=1),
-    seconds: float = typer.Option(6.0, "--seconds", "-s", min=1.0),
-    scale: float = typer.Option(0.5, "--scale", min=0.05, max=1.0, help="Resolution factor of the logs."),
-    fmt: str = typer.Option("mcap", "--format", "-f", help="Container format of the synthetic logs."),
-    as_json: bool = typer.Option(False, "--json", help="Print the outputs as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the demo's outputs.")] = Path("tactool-demo"),
+    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 3,
+    seconds: Annotated[float, typer.Option("--seconds", "-s", min=1.0)] = 6.0,
+    scale: Annotated[float, typer.Option("--scale", min=0.05, max=1.0, help="Resolution factor of the logs.")] = 0.5,
+    fmt: Annotated[LogFormat, typer.Option("--format", "-f", help="Container format of the synthetic logs.")] = "mcap",
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Synthesise a few short teleop episodes, convert them, inspect the dataset, write its statistics
     and report, a t-SNE of tactile latents (a tactool VAE trained on the demo data) and a Rerun recording;
@@ -34,69 +43,48 @@ def demo(
 
       tactool demo --out /tmp/demo --episodes 2 --seconds 4
     """
-    from tactool.convert import ConvertOptions, convert
-    from tactool.dataset.reader import summarize
-    from tactool.errors import TactoolError
-    from tactool.stats.run import StatsOptions, write_stats
-    from tactool.synth import SynthConfig, write_logs
+    from tactool.demo import DemoOptions, prepare, run_demo
 
-    if out.exists() and any(out.iterdir()):
-        if not (out / MARKER).exists():
-            raise TactoolError(f"{out} exists and is not a tactool demo folder; choose another --out")
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / MARKER).write_text("outputs of `tactool demo`; safe to delete\n")
-    logs_dir, ds_dir, stats_dir = out / "logs", out / "dataset", out / "stats"
+    prepare(out)
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
-        t = bar.add_task("synth", total=episodes)
-        logs = write_logs(logs_dir, SynthConfig(format=fmt, episodes=episodes, seconds=seconds, task="mixed",
-                                                scale=scale),
-                          progress=lambda done, total: bar.update(t, completed=done))
-        res = convert(logs, ds_dir, ConvertOptions(), ConvertProgress(bar))
-    if res.out is None or res.rejected:
-        raise TactoolError("demo conversion failed: " + "; ".join(r["error"] for r in res.rejected))
-    summary = summarize(ds_dir)
-    if quiet or as_json:
-        st = write_stats(ds_dir, stats_dir, StatsOptions())
-    else:
-        with err_console.status("stats and report") as status:
-            st = write_stats(ds_dir, stats_dir, StatsOptions(), lambda m: status.update(m))
-    from tactool.viz.content import from_dataset
-    from tactool.viz.session import save as save_rrd
-
-    rrd = save_rrd([from_dataset(ds_dir, 0)], [out / "episode_0.rrd"])[0]
-    from tactool.latent.run import TsneRun, run_tsne
-
-    tsne_dir = out / "tsne"
-    with progress_bar(quiet or as_json) as bar:
-        tasks: dict[str, Any] = {}
-
-        def step(stage: str, done: int, total: int) -> None:
-            tasks.setdefault(stage, bar.add_task(stage, total=total))
-            bar.update(tasks[stage], completed=done, total=total)
-
-        ts = run_tsne(ds_dir, tsne_dir, TsneRun(vae_epochs=DEMO_VAE_EPOCHS), step)
-        wam = _world_model(ds_dir, out, tsne_dir / "vae", step)
-    outputs = {"logs": str(logs_dir), "dataset": str(ds_dir), "episodes": summary["episodes"],
-               "frames": summary["frames"], "gate": summary.get("gate"), "convert_seconds": round(res.seconds, 2),
-               "stats": str(stats_dir), "report": st["files"].get("report.html"),
-               "stats_seconds": st["seconds"], "recording": str(rrd), "tsne": ts["files"]["figure"],
-               "separability": {"latent": ts["latent"], "pixels": ts["pixels"]}, "tsne_seconds": ts["seconds"],
-               "world_model": wam}
+        res = run_demo(out, DemoOptions(episodes=episodes, seconds=seconds, scale=scale, format=fmt), _Bars(bar))
+    outputs = res.outputs
     if as_json:
         print_json(outputs)
         return
-    from tactool.cli.inspect import _show_dataset
+    from tactool.cli.inspect import show_dataset
 
-    _show_dataset(summary)
-    console.print(f"\nlogs:    {logs_dir}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, root={ds_dir})"
-                  f"\nstats:   {stats_dir}\nreport:  {outputs['report']}  (open it in a browser)"
+    ts, wam, rrd, ds_dir = outputs["separability"], outputs["world_model"], outputs["recording"], outputs["dataset"]
+    show_dataset(res.summary)
+    console.print(f"\nlogs:    {outputs['logs']}\ndataset: {ds_dir}  (load it with lerobot's LeRobotDataset, "
+                  f"root={ds_dir})\nstats:   {outputs['stats']}\nreport:  {outputs['report']}  (open it in a browser)"
                   f"\nrerun:   {rrd}  (open it with `rerun {rrd}`, or `tactool view {ds_dir} --episode 1`)"
-                  f"\nt-SNE:   {ts['files']['figure']}  (phase k-NN accuracy: tactool VAE "
+                  f"\nt-SNE:   {outputs['tsne']}  (phase k-NN accuracy: tactool VAE "
                   f"{_f(ts['latent']['knn_accuracy'])}, pixels {_f(ts['pixels']['knn_accuracy'])}, chance "
                   f"{_f(ts['latent']['chance'])})"
                   f"\nmodel:   {_model_line(wam)}")
+
+
+class _Bars:
+    """The demo's progress (tactool.demo.DemoProgress) on one rich progress display."""
+
+    def __init__(self, bar: Progress) -> None:
+        self.bar = bar
+        self.convert = ConvertProgress(bar)
+        self.stages = StageBars(bar)
+        self.stats: Any = None
+
+    def step(self, stage: str, done: int, total: int) -> None:
+        if self.stats is not None:  # the statistics have no count: they are done when the next stage starts
+            self.bar.update(self.stats, description="stats and report", total=1, completed=1)
+            self.stats = None
+        self.stages(stage, done, total)
+
+    def note(self, message: str) -> None:
+        if self.stats is None:
+            self.stats = self.bar.add_task("stats and report", total=None)
+        self.bar.update(self.stats, description=f"stats and report: {escape(message)}")
 
 
 def _model_line(wam: dict[str, Any]) -> str:
@@ -105,43 +93,6 @@ def _model_line(wam: dict[str, Any]) -> str:
             f"{paper['action_mse']:.3g} with the step cache at {paper['latency_ms']:.0f} instead of "
             f"{none['latency_ms']:.0f} ms per chunk; policy: a {wam['policy']['chunk']} chunk at "
             f"g = {wam['policy']['gate']:.2f})")
-
-def _world_model(ds: Path, out: Path, vae: Path, step: Any) -> dict[str, Any]:
-    """A tiny world action model on the demo data (latents from the demo's tactool VAE), its open-loop
-    evaluation with and without the step cache, and one policy prediction from raw frames."""
-    import numpy as np
-
-    from tactool.dataset.frames import episode_frames
-    from tactool.dataset.reader import episodes_table, read_columns
-    from tactool.model.config import make_config
-    from tactool.model.evaluate import EvalOptions, evaluate
-    from tactool.model.policy import TactilePolicy
-    from tactool.model.train import EncoderSpec, TrainOptions, train
-
-    cfg = make_config("vt-wam-bias", "tiny", text_encoder="learned")
-    res = train(ds, out / "model", cfg, EncoderSpec("tactool", str(vae)),
-                TrainOptions(steps=DEMO_TRAIN_STEPS, batch=8, lr=1e-3, save_every=DEMO_TRAIN_STEPS),
-                progress=lambda stage, done, total, _: step(f"world model ({stage})", done, total))
-    ev = evaluate(out / "model", ds, None, EvalOptions(every=6, latency_samples=3),
-                  progress=lambda done, total: step("world model (eval)", done, total))
-    ep = episodes_table(ds)[0]
-    t = int(ep["length"]) // 2
-    keys = ["observation.images.third_person", "observation.images.wrist", "observation.tactile.left",
-            "observation.tactile.right"]
-    policy = TactilePolicy.from_run(out / "model", device="cpu")
-    frames = {k: episode_frames(ds, k, ep, t - 1) for k in keys}
-    state = read_columns(ds, ["observation.state"], [0])["observation.state"]
-    for i in (t - 1, t):  # the previous frame first, so the online gate has its predecessor
-        pred = policy.predict({**{k: next(f) for k, f in frames.items()}, "observation.state": state[i],
-                               "task": str(ep["tasks"][0])})
-    for f in frames.values():
-        f.close()
-    return {"run": str(out / "model"), "config": cfg.name, "steps": res.steps, "final_loss": res.losses.get("total"),
-            "eval": {m: {k: r[k] for k in ("action_mse", "action_mse_step1", "latency_ms", "block_runs_per_chunk")}
-                     for m, r in ev["results"].items()},
-            "policy": {"frame": t, "chunk": "x".join(map(str, pred.action.shape)), "gate": pred.gate,
-                       "first_action": np.round(pred.action[0], 4).tolist(),
-                       "decoded_future_tactile": pred.future_tactile_rgb is not None}}
 
 
 def _f(v: float | None) -> str:

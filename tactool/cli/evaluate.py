@@ -8,7 +8,7 @@ from typing import Any
 
 import typer
 
-from tactool.cli.common import console, print_json, progress_bar
+from tactool.cli.common import JsonOpt, QuietOpt, console, index_list, print_json, progress_bar, usage_error
 
 CACHE_HELP = ("Diffusion-step cache: none | paper (full forward at calls 1 and 3, the blocks' residual reused) | "
               "adaptive[:THRESHOLD] (full when the modulated input has changed enough, TeaCache-like; 0.3) | "
@@ -21,7 +21,7 @@ def _sample_options(steps: int, sampler: str, seed: int) -> Any:
     try:
         return SampleOptions(steps=steps, sampler=sampler, seed=seed)
     except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+        raise usage_error(str(err)) from err
 
 
 def infer(
@@ -35,8 +35,8 @@ def infer(
     sampler: str = typer.Option("euler", "--sampler", help="euler | heun"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device"),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Open-loop predictions of a run over one episode: the action chunk and the future latents at every
     frame, against what was recorded; saved as OUT/predictions.parquet.
@@ -47,9 +47,14 @@ def infer(
 
       tactool view datasets/peel --episode 3 --predictions infer/
     """
+    from tactool.model.evaluate import make_cache
     from tactool.model.infer import infer_episode
 
     opts = _sample_options(steps, sampler, seed)
+    try:
+        make_cache(cache)
+    except ValueError as err:
+        raise usage_error(str(err), "--cache") from err
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task(f"infer episode {episode}", total=None)
         res = infer_episode(run, dataset, episode, out, every=every, cache=cache, opts=opts, device=device,
@@ -74,8 +79,8 @@ def evaluate(
     sampler: str = typer.Option("euler", "--sampler", help="euler | heun"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device"),
-    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Open-loop evaluation: action MSE (overall, per dimension, at chunk step 1 and over the chunk),
     future-latent error and latency per chunk, with and without the diffusion-step cache.
@@ -91,12 +96,12 @@ def evaluate(
     from tactool.model.evaluate import EvalOptions
     from tactool.model.evaluate import evaluate as run_eval
 
+    eps = index_list(episodes)
     try:
-        eps = [int(e) for e in episodes.split(",")] if episodes else None
         opts = EvalOptions(every=every, caches=tuple(c.strip() for c in caches.split(",") if c.strip()),
                            sample=_sample_options(steps, sampler, seed), device=device)
     except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+        raise usage_error(str(err), "--caches") from err
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task("evaluate", total=None)
         res = run_eval(run, dataset, eps, opts, progress=lambda d, t: bar.update(task, completed=d, total=t))
@@ -126,8 +131,8 @@ def calibrate_cache(
     sampler: str = typer.Option("euler", "--sampler", help="euler | heun"),
     seed: int = typer.Option(0, "--seed"),
     device: str = typer.Option("auto", "--device"),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Choose the diffusion-step cache schedule of a run: the fewest full denoiser calls (call 1 always full,
     the residual reused or extrapolated at the others) whose open-loop action MSE on calibration episodes
@@ -141,13 +146,10 @@ def calibrate_cache(
 
       tactool calibrate-cache runs/peel datasets/peel --tolerance 0.02 --max-full 4 --json
     """
-    from tactool.model.calibrate import calibrate
+    from tactool.model.cache_schedule import calibrate
 
-    try:
-        eps = [int(e) for e in episodes.split(",")] if episodes else None
-        sample = _sample_options(steps, sampler, seed)
-    except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+    eps = index_list(episodes)
+    sample = _sample_options(steps, sampler, seed)
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task("calibrate", total=None)
         cal = calibrate(run, dataset, eps, tolerance=tolerance, max_full=max_full, every=every, contexts=contexts,

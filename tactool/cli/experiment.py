@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from tactool.cli.common import console, err_console, print_json
+from tactool.cli.common import JsonOpt, QuietOpt, console, err_console, print_json, usage_error
 
 app = typer.Typer(help="Experiments with the world action model.", no_args_is_help=True)
 
@@ -22,8 +22,8 @@ def ablation(
     batch: int = typer.Option(16, "--batch", min=1),
     seeds: str = typer.Option("0,1,2", "--seeds", help="Training seeds (comma-separated); the table gives mean "
                               "and standard deviation over them."),
-    as_json: bool = typer.Option(False, "--json", help="Print the results as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Train visual-wam, vt-wam and vt-wam-bias (tiny, CPU, three seeds) on synthetic play-mahjong whose
     motion depends on a cue only the tactile sensors see, and compare their open-loop action errors on
@@ -37,8 +37,12 @@ def ablation(
     """
     from tactool.model.experiment import AblationOptions, run_ablation, table
 
+    try:
+        chosen = tuple(int(x) for x in seeds.split(",") if x.strip())
+    except ValueError as err:
+        raise usage_error(f"{seeds!r}: give integers separated by commas, e.g. 0,1,2", "--seeds") from err
     opts = AblationOptions(train_episodes=train_episodes, val_episodes=val_episodes, seconds=seconds, steps=steps,
-                           batch=batch, seeds=tuple(int(x) for x in seeds.split(",") if x.strip()))
+                           batch=batch, seeds=chosen)
     res = run_ablation(out, opts, log=(lambda s: None) if quiet or as_json else (lambda s: err_console.print(s)))
     if as_json:
         print_json(res)

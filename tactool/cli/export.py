@@ -10,7 +10,7 @@ from typing import Any
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import console, print_json, progress_bar
+from tactool.cli.common import JsonOpt, OverwriteOpt, QuietOpt, console, print_json, progress_bar, usage_error
 
 app = typer.Typer(help="Export a dataset to other layouts: `dreamtac` (the authors' HDF5 episodes) or `folder` "
                        "(tactool's folder format, which `tactool convert` reads back).",
@@ -49,11 +49,11 @@ def dreamtac(
     cameras: str | None = typer.Option(None, "--cameras", help="Camera names in the file, ROLE=NAME pairs over the "
                                        "defaults third_person=cam_high, wrist=cam_front, "
                                        "tactile_left=tactile_rectify_left, tactile_right=tactile_rectify_right."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
-    """One HDF5 file per episode in the Dream-Tac authors' layout (schemas/dreamtac-hdf5.md).
+    """One HDF5 file per episode in the Dream-Tac authors' layout (tactool/schemas/dreamtac-hdf5.md).
 
     Frames are decoded from the dataset and JPEG-encoded; /puppet/joint, /puppet/gripper and /puppet/pose
     come from observation.state, /action from action, and tactool's extras (contact rho, gate, SpaceMouse)
@@ -67,11 +67,15 @@ def dreamtac(
 
       tactool export dreamtac ds --out h5 --cameras wrist=cam_left_wrist --overwrite --json
     """
+    from tactool.errors import TactoolError
     from tactool.interop.common import parse_episodes
     from tactool.interop.dreamtac import export_dreamtac, parse_cameras
 
-    chosen = parse_episodes(episodes)
-    names = parse_cameras(cameras)
+    try:
+        chosen = parse_episodes(episodes)
+        names = parse_cameras(cameras)
+    except TactoolError as err:  # both read only the option's text
+        raise usage_error(str(err)) from err
     with _bar(quiet or as_json, "dreamtac") as update:
         res = export_dreamtac(dataset, out, episodes=chosen, quality=quality, cameras=names, overwrite=overwrite,
                               progress=update)
@@ -84,11 +88,11 @@ def folder(
     out: Path = typer.Option(..., "--out", "-o", help="Folder for one episode_NNNNNN/ folder per episode (created)."),
     episodes: str | None = typer.Option(None, "--episodes", help="Episode indices and ranges, e.g. 0,2,5-7 "
                                         "(default: all)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
-    """One folder per episode in tactool's folder format (schemas/folder-format.md), for people without ROS.
+    """One folder per episode in tactool's folder format (tactool/schemas/folder-format.md), for people without ROS.
 
     Frames are PNG files (lossless: converting the folders back gives the pixels the dataset holds), with
     robot_state.csv (joints, gripper width, end-effector transform), episode.json, and spacemouse.csv where
@@ -103,10 +107,14 @@ def folder(
 
       tactool export folder ds --out f && tactool convert f --out ds-again
     """
+    from tactool.errors import TactoolError
     from tactool.interop.common import parse_episodes
     from tactool.interop.folder import export_folder
 
-    chosen = parse_episodes(episodes)
+    try:
+        chosen = parse_episodes(episodes)
+    except TactoolError as err:  # reads only the option's text
+        raise usage_error(str(err)) from err
     with _bar(quiet or as_json, "folder") as update:
         res = export_folder(dataset, out, episodes=chosen, overwrite=overwrite, progress=update)
     _report(res.to_dict(), as_json, "episode folder(s)")

@@ -9,7 +9,21 @@ import typer
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from tactool.cli.common import console, err_console, print_json, progress_bar
+from tactool.cli.common import (
+    EpisodesOpt,
+    InPlaceOpt,
+    JsonOpt,
+    NewDatasetOpt,
+    OverwriteOpt,
+    QuietOpt,
+    console,
+    err_console,
+    index_list,
+    out_or_in_place,
+    print_json,
+    progress_bar,
+    usage_error,
+)
 
 LEFT_HELP = "Left tactile feature (default: the contract's observation.tactile.left)."
 RIGHT_HELP = "Right tactile feature (default: the contract's observation.tactile.right)."
@@ -34,14 +48,19 @@ app = typer.Typer(cls=_DefaultApply, no_args_is_help=True, add_completion=False,
 def _params(params_file: Path | None, **given: float | None) -> tuple[Any, dict[str, Any] | None]:
     from dataclasses import replace
 
-    from tactool.gate import GateParams
-    from tactool.gating.params_file import load_params_file, validate
+    from tactool.contact.params_file import load_params_file, validate
+    from tactool.core.gate import GateParams
+    from tactool.errors import TactoolError
 
     base, cal = (GateParams(), None) if params_file is None else load_params_file(params_file)
     explicit = {k: v for k, v in given.items() if v is not None}
     p = replace(base, **explicit)
     if explicit:
-        validate(p, "--" + "/--".join(k.replace("_", "-") for k in explicit))
+        options = ["--" + k.replace("_", "-") for k in explicit]
+        try:
+            validate(p, "/".join(options))
+        except TactoolError as err:  # only the values given on the command line can be at fault
+            raise usage_error(str(err)) from err
         if cal is not None and {"m", "s"} & set(explicit):
             cal = {**cal, "overridden": sorted(explicit)}
     return p, cal
@@ -50,10 +69,9 @@ def _params(params_file: Path | None, **given: float | None) -> tuple[Any, dict[
 @app.command("apply")
 def apply(
     dataset: Path = typer.Argument(..., help="LeRobot v3.0 dataset folder."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="New dataset folder to write."),
-    in_place: bool = typer.Option(False, "--in-place", help="Replace DATASET, keeping the original as a backup "
-                                  "folder beside it."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out."),
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
     left: str | None = typer.Option(None, "--left", help=LEFT_HELP),
     right: str | None = typer.Option(None, "--right", help=RIGHT_HELP),
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file (`gate calibrate "
@@ -66,8 +84,8 @@ def apply(
     g_max: float | None = typer.Option(None, "--g-max", help="Upper gate bound [default: 1.0]."),
     resize: int | None = typer.Option(None, "--resize", min=8, help="Compute rho on frames resized to N x N "
                                       "(the authors' code uses 224); default: the stored frames."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Add or recompute observation.contact.delta/rho/gate (and the contact phases) of a dataset.
 
@@ -84,11 +102,9 @@ def apply(
 
       tactool gate other_ds --out other_gated --left observation.images.gel_l --right observation.images.gel_r
     """
-    from tactool.errors import TactoolError
-    from tactool.gating.recompute import DEFAULT_LEFT, DEFAULT_RIGHT, RegateOptions, recompute
+    from tactool.contact.recompute import DEFAULT_LEFT, DEFAULT_RIGHT, RegateOptions, recompute
 
-    if (out is None) == (not in_place):
-        raise TactoolError("give --out NEW_DATASET or --in-place (not both)")
+    out_or_in_place(out, in_place)
     params, cal = _params(params_file, m=m, s=s, k=k, eps=eps, g_min=g_min, g_max=g_max)
     opts = RegateOptions(left=left or DEFAULT_LEFT, right=right or DEFAULT_RIGHT, params=params, resize=resize,
                          calibration=cal, in_place=in_place, overwrite=overwrite)
@@ -121,9 +137,9 @@ def codec_error_cmd(
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file; default: the "
                                             "dataset's (its manifest), else the paper's."),
     resize: int | None = typer.Option(None, "--resize", min=8, help="Compare on frames resized to N x N."),
-    episodes: str | None = typer.Option(None, "--episodes", help="Comma-separated episode indices."),
-    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    episodes: EpisodesOpt = None,
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """How far rho from the stored (decoded) frames lies from rho on the raw frames.
 
@@ -135,18 +151,14 @@ def codec_error_cmd(
 
       tactool gate codec-error ds --reference ds-lossless --json
     """
-    from tactool.errors import TactoolError
-    from tactool.gating.codec_error import codec_error
-    from tactool.gating.params_file import load_params_file
-    from tactool.gating.recompute import DEFAULT_LEFT, DEFAULT_RIGHT
+    from tactool.contact.codec_error import codec_error
+    from tactool.contact.params_file import load_params_file
+    from tactool.contact.recompute import DEFAULT_LEFT, DEFAULT_RIGHT
     from tactool.stats.gatestats import gate_params
     from tactool.stats.run import finite
 
+    chosen = index_list(episodes)
     params = load_params_file(params_file)[0] if params_file else gate_params(dataset)[0]
-    try:
-        chosen = None if episodes is None else [int(x) for x in episodes.split(",") if x.strip()]
-    except ValueError as err:
-        raise TactoolError(f"--episodes {episodes!r}: expected comma-separated integers") from err
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task(f"codec-error {dataset.name}", total=None)
         rep = codec_error(dataset, left or DEFAULT_LEFT, right or DEFAULT_RIGHT, params, resize, reference, chosen,
@@ -179,7 +191,7 @@ def calibrate_cmd(
                                       "file, for `tactool gate --params` and `tactool convert --gate-params`."),
     plot: Path | None = typer.Option(None, "--plot", help="Save the gate curves (paper vs calibrated) here "
                                      "(.png, .svg or .pdf)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the calibration as JSON."),
+    as_json: JsonOpt = False,
 ) -> None:
     """Estimate m and s from the data's quiescent frames and compare them with the paper's constants.
 
@@ -194,22 +206,28 @@ def calibrate_cmd(
 
       tactool convert logs/ --out ds2 --gate-params gelsight.json
     """
+    from tactool.contact.calibrate import RestSpec, calibrate
+    from tactool.contact.params_file import write_params_file
+    from tactool.core.gate import GateParams
     from tactool.errors import TactoolError
-    from tactool.gate import GateParams
-    from tactool.gating.calibrate import RestSpec, calibrate
-    from tactool.gating.params_file import write_params_file
+    from tactool.plotting import FORMATS
     from tactool.stats.gatestats import load_episodes
     from tactool.stats.run import finite
 
     try:
         specs = [RestSpec.parse(x) for x in rest]
+    except ValueError as err:
+        raise usage_error(str(err)) from err
+    if plot is not None and plot.suffix.lstrip(".") not in FORMATS:
+        raise usage_error(f"{plot}: use a .png, .svg or .pdf name", "--plot")
+    try:
         eps = load_episodes(dataset)
         rep = calibrate({e.episode_index: e.rho for e in eps}, specs or None, n_sigma=n_sigma)
     except ValueError as err:
         raise TactoolError(f"{dataset}: {err}") from err
     rep["dataset"] = str(dataset)
     cal = {**rep["calibration"], "dataset": str(dataset)}
-    params = GateParams(**rep["params"])
+    params = GateParams.from_dict(rep["params"])
     if write is not None:
         write_params_file(write, params, cal)
         rep["written"] = str(write)
@@ -219,8 +237,6 @@ def calibrate_cmd(
         from tactool.stats import figures
 
         rho = np.concatenate([e.rho[1:] for e in eps])
-        if plot.suffix.lstrip(".") not in ("png", "svg", "pdf"):
-            raise TactoolError(f"--plot {plot}: use a .png, .svg or .pdf name")
         figures.gate_curve(rho, params, plot.with_suffix(""), (plot.suffix.lstrip("."),),
                            others=[("paper", GateParams())], title="calibrated vs paper")
         rep["plot"] = str(plot)

@@ -9,12 +9,12 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from tactool.cli.common import console, print_json
+from tactool.cli.common import JsonOpt, console, print_json, usage_error
 
 
 def inspect(
     path: Path = typer.Argument(..., help="A log (bag, MCAP, folder) or a LeRobot dataset folder."),
-    as_json: bool = typer.Option(False, "--json", help="Print everything as JSON."),
+    as_json: JsonOpt = False,
     suggest_mapping: Path | None = typer.Option(None, "--suggest-mapping",
                                                 help="Write a starter mapping file for this log (YAML)."),
 ) -> None:
@@ -35,9 +35,9 @@ def inspect(
         raise TactoolError(f"{path}: no such file or folder")
     if is_dataset(path):
         if suggest_mapping is not None:
-            raise TactoolError(f"{path} is a dataset; --suggest-mapping needs a log")
+            raise usage_error(f"{path} is a dataset; a starter mapping is made from a log", "--suggest-mapping")
         summary = summarize(path)
-        print_json(summary) if as_json else _show_dataset(summary)
+        print_json(summary) if as_json else show_dataset(summary)
         return
     from tactool.inspect_log import inspect_log
 
@@ -75,7 +75,7 @@ def _show_log(r: dict[str, Any]) -> None:
         console.print(f"starter mapping written to {r['suggested_mapping_file']}")
 
 
-def _show_dataset(s: dict[str, Any]) -> None:
+def show_dataset(s: dict[str, Any]) -> None:
     console.print(f"[bold]{escape(s['path'])}[/bold]  LeRobot {s['codebase_version']}  robot {s['robot_type']}  "
                   f"{s['fps']} fps")
     console.print(f"{s['episodes']} episodes, {s['frames']} frames, {s['duration_s']:.1f} s")

@@ -3,36 +3,34 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated
 
 import typer
 
-from tactool.cli.common import console, print_json, progress_bar
+from tactool.choices import EncoderName, TsneBackend
+from tactool.cli.common import (
+    EpisodesOpt,
+    JsonOpt,
+    QuietOpt,
+    StageBars,
+    console,
+    index_list,
+    print_json,
+    progress_bar,
+    usage_error,
+)
 
 app = typer.Typer(help="Tactile latents: train tactool's small VAE, encode a dataset's tactile frames.",
                   no_args_is_help=True)
 
-ENCODER_HELP = "wan | diffusers-kl | tactool | pixels"
+ENCODER_HELP = "Tactile encoder"
 
 
 def _sides(text: str) -> tuple[str, ...]:
     sides = tuple(s.strip() for s in text.split(",") if s.strip())
     if not sides:
-        raise typer.BadParameter("give at least one side, e.g. left,right")
+        raise usage_error("give at least one side, e.g. left,right", "--sides")
     return sides
-
-
-class _Bars:
-    """(stage, done, total) callbacks -> one rich bar per stage."""
-
-    def __init__(self, bar: Any) -> None:
-        self.bar = bar
-        self.tasks: dict[str, Any] = {}
-
-    def __call__(self, stage: str, done: int, total: int) -> None:
-        if stage not in self.tasks:
-            self.tasks[stage] = self.bar.add_task(stage, total=total)
-        self.bar.update(self.tasks[stage], completed=done, total=total)
 
 
 @app.command("train-vae")
@@ -46,8 +44,8 @@ def train_vae(
     sides: str = typer.Option("left,right", "--sides", help="Tactile sides to train on."),
     seed: int = typer.Option(0, "--seed"),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing checkpoint in --out."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Train tactool's small convolutional VAE on a dataset's own tactile frames (CPU, minutes).
 
@@ -80,18 +78,18 @@ def train_vae(
 @app.command("encode")
 def encode(
     dataset: Path = typer.Argument(..., help="LeRobot dataset with tactile image/video features."),
-    encoder: str = typer.Option(..., "--encoder", "-e", help=ENCODER_HELP),
+    encoder: EncoderName = typer.Option(..., "--encoder", "-e", help=ENCODER_HELP + "."),
     weights: Path | None = typer.Option(None, "--weights", "-w", help="Local model folder or file (wan, "
                                         "diffusers-kl: a diffusers folder or .safetensors; tactool: train-vae's "
                                         "folder). Never downloaded."),
     out: Path = typer.Option(..., "--out", "-o", help="Latents parquet to write."),
     every: int = typer.Option(1, "--every", min=1, help="Every N-th frame."),
     max_per_episode: int | None = typer.Option(None, "--max-per-episode", min=1),
-    episodes: str | None = typer.Option(None, "--episodes", help="Comma-separated episode indices."),
+    episodes: EpisodesOpt = None,
     sides: str = typer.Option("left,right", "--sides"),
     no_cache: bool = typer.Option(False, "--no-cache", help="Neither read nor write the latent cache."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Encode a dataset's tactile frames into latents (parquet: episode_index, frame_index, side, latent,
     task, phase, gate).
@@ -110,7 +108,7 @@ def encode(
     from tactool.latent.encode import encode_dataset, write_latents
     from tactool.latent.encoders import make_encoder
 
-    eps = [int(e) for e in episodes.split(",")] if episodes else None
+    eps = index_list(episodes)
     enc = make_encoder(encoder, weights)
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task(f"encode ({encoder})", total=None)
@@ -134,7 +132,8 @@ def tsne(
                              "separability.json (created; files in it are replaced)."),
     label: str = typer.Option("phase", "--label", "-l", help="task | phase | episode | side | FEATURE | "
                               "FEATURE[i] (a numeric feature is binned into quartiles for the metrics)."),
-    encoder: str = typer.Option("tactool", "--encoder", "-e", help=ENCODER_HELP + " (for a dataset)."),
+    encoder: Annotated[EncoderName, typer.Option("--encoder", "-e", help=ENCODER_HELP + " (for a "
+                                                 "dataset).")] = "tactool",
     weights: Path | None = typer.Option(None, "--weights", "-w", help="Model folder or file; with --encoder "
                                         "tactool and none given, a VAE is trained on the dataset into OUT/vae."),
     perplexity: float = typer.Option(30.0, "--perplexity", min=1.0),
@@ -143,11 +142,12 @@ def tsne(
     every: int | None = typer.Option(None, "--every", min=1, help="Every N-th frame (default: a stride that "
                                      "keeps about 2 x --max-points frames)."),
     sides: str = typer.Option("left,right", "--sides"),
-    backend: str = typer.Option("auto", "--backend", help="auto (openTSNE when installed) | opentsne | sklearn"),
+    backend: Annotated[TsneBackend, typer.Option("--backend", help="t-SNE implementation; auto: openTSNE when "
+                                                 "installed, else scikit-learn.")] = "auto",
     pixels_side: int = typer.Option(32, "--pixels-side", min=4, help="Side of the pixel-space baseline."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Neither read nor write the latent cache."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """t-SNE of tactile latents (the paper's figure), and how well the labels separate in latent space and
     in pixel space (silhouette, held-out-episode k-NN accuracy).
@@ -167,7 +167,7 @@ def tsne(
                    tsne=TsneOptions(perplexity=perplexity, seed=seed, max_points=max_points, backend=backend),
                    pixels_side=pixels_side, cache=not no_cache)
     with progress_bar(quiet or as_json) as bar:
-        summary = run_tsne(source, out, opts, _Bars(bar))
+        summary = run_tsne(source, out, opts, StageBars(bar))
     if as_json:
         print_json(summary)
         return

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
-from tactool.cli.common import err_console, print_json
+from tactool.choices import Compression, SynthTaskOrMixed
+from tactool.cli.common import JsonOpt, err_console, print_json, usage_error
 
 
 class LiveUi:
@@ -104,8 +105,8 @@ def record(
                                  "each with no person at the controls."),
     seconds: float = typer.Option(None, "--seconds", "-s", min=0.5, help="Length of each episode with "
                                   "--episodes; otherwise the longest an episode may run."),
-    sim_task: str = typer.Option("peel-cucumber", "--sim-task", help="The simulated rig's task (as tactool synth "
-                                 "--task)."),
+    sim_task: Annotated[SynthTaskOrMixed, typer.Option("--sim-task", help="The simulated rig's task (as tactool "
+                                                       "synth --task).")] = "peel-cucumber",
     sim_scale: float = typer.Option(0.25, "--sim-scale", min=0.05, max=1.0, help="The simulated images' "
                                     "resolution factor (1.0 = 640x480 cameras)."),
     seed: int = typer.Option(0, "--seed", help="The simulated rig's random seed."),
@@ -114,8 +115,9 @@ def record(
     chunk_mib: float = typer.Option(1.0, "--chunk-mib", min=0.01, help="MCAP chunk size: a crash loses at most "
                                     "the chunk in progress (and at most --flush-s seconds)."),
     flush_s: float = typer.Option(1.0, "--flush-s", min=0.05, help="Longest time between flushes."),
-    compression: str = typer.Option("none", "--compression", help="none | lz4 | zstd (per chunk)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the episodes and their checks as JSON."),
+    compression: Annotated[Compression, typer.Option("--compression", help="Compression of each MCAP "
+                                                     "chunk.")] = "none",
+    as_json: JsonOpt = False,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No live table; warnings only."),
 ) -> None:
     """Record episodes from the rig into one MCAP file each (ROS2 messages; `tactool convert OUT` reads them).
@@ -137,22 +139,20 @@ def record(
 
       tactool convert day1/ --out day1_dataset
     """
+    if sim == (rig_file is not None):
+        raise usage_error("give either --rig RIG.yaml or --sim", "--rig", "--sim")
+    if episodes is not None and seconds is None:
+        raise usage_error("--episodes needs --seconds (how long each episode runs)", "--seconds")
+    if preview and preview_save is not None:
+        raise usage_error("give --preview or --preview-save, not both", "--preview", "--preview-save")
+
     from tactool.errors import TactoolError
     from tactool.record.control import Control, keyboard
-    from tactool.record.mcapfile import COMPRESSION
     from tactool.record.recorder import Recorder, RecordOptions
     from tactool.record.rig import load_rig, sim_rig
     from tactool.synth import SynthConfig
     from tactool.viz.session import default_sink
 
-    if sim == (rig_file is not None):
-        raise TactoolError("give either --rig RIG.yaml or --sim")
-    if compression not in COMPRESSION:
-        raise TactoolError(f"--compression {compression!r}: expected one of {', '.join(COMPRESSION)}")
-    if episodes is not None and seconds is None:
-        raise TactoolError("--episodes needs --seconds (how long each episode runs)")
-    if preview and preview_save is not None:
-        raise TactoolError("give --preview or --preview-save, not both")
     if preview and default_sink() != "spawn":
         raise TactoolError("--preview opens the Rerun viewer, which needs a display (DISPLAY and WAYLAND_DISPLAY "
                            "are unset); use --preview-save FILE.rrd and open the file with `rerun FILE.rrd`")

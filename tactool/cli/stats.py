@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import console, err_console, print_json
+from tactool.cli.common import JsonOpt, QuietOpt, console, err_console, print_json, usage_error
 
 
 def stats(
@@ -26,8 +26,8 @@ def stats(
     panels: int = typer.Option(5, "--panels", min=1, max=50, help="Episodes drawn in episode_panels."),
     thumbnails: int = typer.Option(8, "--thumbnails", min=0, help="Episodes with thumbnails at contact onset."),
     no_report: bool = typer.Option(False, "--no-report", help="Only the JSON files and figures."),
-    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Gate statistics (the paper's), dataset statistics and a one-page HTML report.
 
@@ -44,17 +44,23 @@ def stats(
     """
     from dataclasses import replace
 
-    from tactool.phases import PhaseParams
+    from tactool.core.phases import PhaseParams
+    from tactool.plotting import check_formats
     from tactool.stats.datasetstats import Thresholds
     from tactool.stats.run import StatsOptions, write_stats
 
+    chosen = tuple(f.strip() for f in formats.split(",") if f.strip())
+    try:
+        check_formats(chosen)
+    except ValueError as err:
+        raise usage_error(str(err), "--format") from err
     given = {k: v for k, v in (("on", phase_on), ("off", phase_off), ("min_gap_s", min_gap_s),
                                ("min_contact_s", min_contact_s)) if v is not None}
     try:
         phases = replace(PhaseParams(), **given) if given else None
     except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
-    opts = StatsOptions(sample=sample, seed=seed, formats=tuple(f.strip() for f in formats.split(",") if f.strip()),
+        raise usage_error(str(err)) from err
+    opts = StatsOptions(sample=sample, seed=seed, formats=chosen,
                         phases=phases, thresholds=Thresholds(min_seconds=min_seconds), panels=panels,
                         thumbnails=thumbnails, report=not no_report)
     show = not (quiet or as_json)

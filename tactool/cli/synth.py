@@ -3,29 +3,29 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
-from tactool.cli.common import console, print_json, progress_bar
+from tactool.choices import LogFormat, SynthTaskOrMixed
+from tactool.cli.common import JsonOpt, QuietOpt, console, print_json, progress_bar
 
 
 def synth(
     out_dir: Path = typer.Argument(..., help="Folder to write the logs into (one log per episode)."),
-    fmt: str = typer.Option("mcap", "--format", "-f",
-                            help="rosbag1 | rosbag2-sqlite3 | rosbag2-mcap | mcap | folder"),
+    fmt: Annotated[LogFormat, typer.Option("--format", "-f", help="Container format of the logs.")] = "mcap",
     episodes: int = typer.Option(3, "--episodes", "-n", min=1, help="Number of episodes (logs)."),
     seconds: float = typer.Option(10.0, "--seconds", "-s", min=0.5, help="Length of each episode."),
-    task: str = typer.Option("peel-cucumber", "--task", "-t",
-                             help="peel-cucumber | cut-banana | insert-usb | play-mahjong | pick-baguette | "
-                                  "clean-whiteboard | mixed"),
+    task: Annotated[SynthTaskOrMixed, typer.Option("--task", "-t", help="The task demonstrated; mixed: each "
+                                                   "episode the next task in turn.")] = "peel-cucumber",
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed gives the same logs."),
     scale: float = typer.Option(1.0, "--scale", min=0.05, max=1.0,
                                 help="Resolution factor (1.0 = 640x480 cameras, 400x700 tactile)."),
     compressed: bool = typer.Option(False, "--compressed", help="Cameras as CompressedImage (JPEG)."),
     cue: bool = typer.Option(False, "--cue", help="A hidden side, felt in the tactile imprint and never seen, "
                              "decides where the object goes (the world model's ablation task)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the written paths as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Write synthetic teleop logs that look like the real rig.
 

@@ -8,7 +8,8 @@ from typing import Any
 
 import typer
 
-from tactool.cli.common import console, print_json, progress_bar
+from tactool.choices import EncoderName
+from tactool.cli.common import JsonOpt, QuietOpt, console, print_json, progress_bar, usage_error
 
 VARIANT_HELP = "visual-wam | vt-wam | vt-wam-bias (the paper's ablation), optionally with a size suffix"
 
@@ -22,8 +23,8 @@ def train(
     steps: int = typer.Option(1000, "--steps", min=1),
     batch: int = typer.Option(16, "--batch", min=1, help="Samples per step (per process under torchrun)."),
     lr: float = typer.Option(1e-4, "--lr", min=0.0, help="Peak learning rate (paper: 1e-4)."),
-    encoder: str = typer.Option("pixels", "--encoder", "-e", help="Latents of every image stream: "
-                                "wan | diffusers-kl | tactool | pixels."),
+    encoder: EncoderName = typer.Option("pixels", "--encoder", "-e", help="Encoder of every image stream's "
+                                        "latents."),
     weights: Path | None = typer.Option(None, "--weights", "-w", help="Local encoder weights (wan, "
                                         "diffusers-kl, tactool); never downloaded."),
     side: int = typer.Option(16, "--side", min=1, help="pixels encoder: latent side (16 keeps the tiny model's "
@@ -49,8 +50,8 @@ def train(
                               "dataset has no such split)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Discard an existing run in --out."),
-    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q"),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Train the Dream-Tac-style world action model: one DiT denoising the action chunk, the future
     camera and tactile latents and the future state, conditioned on the current observations and the task,
@@ -83,7 +84,7 @@ def train(
         opts = TrainOptions(steps=steps, batch=batch, lr=lr, seed=seed, device=device, precision=precision,
                             log_every=log_every, save_every=save_every, split=split)
     except ValueError as err:
-        raise typer.BadParameter(str(err)) from err
+        raise usage_error(str(err)) from err
     from tactool.dataset.reader import is_dataset
     from tactool.errors import DatasetError
 

@@ -9,19 +9,7 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from tactool.cli.common import console, print_json, progress_bar
-
-
-def _episodes(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    try:
-        out = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError as err:
-        raise typer.BadParameter(f"{text!r}: give episode indices separated by commas, e.g. 0,3") from err
-    if not out or min(out) < 0:
-        raise typer.BadParameter(f"{text!r}: give episode indices >= 0 separated by commas, e.g. 0,3")
-    return out
+from tactool.cli.common import JsonOpt, console, index_list, print_json, progress_bar
 
 
 def validate(
@@ -31,14 +19,14 @@ def validate(
     no_videos: bool = typer.Option(False, "--no-videos", help="Do not open the stored frames (videos, images)."),
     no_gate: bool = typer.Option(False, "--no-gate", help="Do not recompute the gate from lossless tactile frames."),
     strict: bool = typer.Option(False, "--strict", help="Warnings count as errors (exit code 1)."),
-    as_json: bool = typer.Option(False, "--json", help="Print the report as JSON."),
+    as_json: JsonOpt = False,
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar; print only the problems."),
 ) -> None:
     """Check a dataset against lerobot's loader and tactool's contract, reporting every problem at once.
 
     Checks: lerobot loads it; tactool's feature profile; rows and timestamps on the grid; video frame
     counts; NaN/inf; stats against the data; the gate (recomputed where the tactile frames are lossless);
-    the manifest and per-episode metadata against schemas/. Problems are grouped by check, followed by
+    the manifest and per-episode metadata against tactool/schemas/. Problems are grouped by check, followed by
     the checks that did not apply and why (a dataset tactool did not write gets the LeRobot checks).
 
     Exit code 1 on any error (with --strict, on any warning too), 0 otherwise.
@@ -51,9 +39,9 @@ def validate(
 
       tactool validate ds --json | jq '.problems[] | select(.level == "error") | .message'
     """
-    from tactool.curate.validate import validate as validate_dataset
+    from tactool.validate import validate as validate_dataset
 
-    wanted = _episodes(episodes)
+    wanted = index_list(episodes)
     with progress_bar(quiet or as_json) as bar:
         tasks: dict[str, Any] = {}
 
@@ -74,7 +62,7 @@ def validate(
 
 
 def _show(report: Any, quiet: bool, failed: bool) -> None:
-    from tactool.curate.validate import CHECKS
+    from tactool.validate import CHECKS
 
     head = (f"{escape(str(report.root))}: {len(report.episodes)} episode(s), {report.frames} frames"
             f"{'' if report.tactool else ' (not written by tactool)'}")

@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import console, err_console, print_json
+from tactool.cli.common import JsonOpt, MappingOpt, QuietOpt, console, err_console, print_json, usage_error
 
 
 def view(
@@ -22,12 +22,12 @@ def view(
     host: str = typer.Option("127.0.0.1", "--host", help="Address the --serve gRPC server binds to."),
     port: int = typer.Option(9876, "--port", help="gRPC port (--serve, --spawn)."),
     web_port: int = typer.Option(9090, "--web-port", help="Web viewer port (--serve)."),
-    mapping: Path | None = typer.Option(None, "--mapping", "-m", help="Topic -> role mapping file (logs)."),
+    mapping: MappingOpt = None,
     predictions: Path | None = typer.Option(None, "--predictions", help="predictions.parquet of `tactool infer` "
                                             "(or its folder) to show over the episode (dataset only)."),
     no_diff: bool = typer.Option(False, "--no-diff", help="Skip the tactile difference images (no decoding)."),
-    as_json: bool = typer.Option(False, "--json", help="Print what was written as JSON."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress output."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Put episodes into the Rerun viewer: cameras, tactile views and their differences, rho and g with
     the contact phases, state, action, SpaceMouse, sync skew, the task and the episode's metadata.
@@ -47,6 +47,9 @@ def view(
 
       tactool view datasets/peel -e 3 --predictions infer/predictions.parquet
     """
+    sinks = [s for s, on in (("spawn", spawn), ("save", save is not None), ("serve", serve)) if on]
+    if len(sinks) > 1:
+        raise usage_error("choose one of them", "--spawn", "--save", "--serve")
     from tactool.dataset.reader import is_dataset
     from tactool.errors import TactoolError
     from tactool.viz import session
@@ -54,16 +57,13 @@ def view(
 
     if not path.exists():
         raise TactoolError(f"{path}: no such file or folder")
-    sinks = [s for s, on in (("spawn", spawn), ("save", save is not None), ("serve", serve)) if on]
-    if len(sinks) > 1:
-        raise TactoolError("choose one of --spawn, --save, --serve")
     sink = sinks[0] if sinks else session.default_sink()
     dataset = is_dataset(path)
     if not dataset and episode:
-        raise TactoolError(f"{path}: --episode applies to datasets; a log is one episode")
+        raise usage_error(f"{path} is a log, which is one episode; --episode applies to datasets", "--episode")
     episodes = episode or [0]
     if predictions is not None and (not dataset or len(episodes) != 1):
-        raise TactoolError("--predictions applies to one episode of a dataset")
+        raise usage_error("applies to one episode of a dataset", "--predictions")
     started = time.perf_counter()
     views = []
     with err_console.status("reading") as status:
@@ -86,19 +86,18 @@ def view(
         session.spawn(views, port=port)
     out["seconds"] = round(time.perf_counter() - started, 2)
     if sink == "serve":
-        uri, url, recs = session.serve(views, host=host, port=port, web_port=web_port)
-        out.update(grpc=uri, url=url)
-        if as_json:
-            print_json(out)
-        else:
-            console.print(f"serving {len(views)} recording(s): open {escape(url)}  (gRPC {escape(uri)}); "
-                          "Ctrl-C stops")
-        try:
-            while True:
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            del recs
-            return
+        from tactool.viz.serve import serve_forever
+
+        def ready(uri: str, url: str) -> None:
+            out.update(grpc=uri, url=url)
+            if as_json:
+                print_json(out)
+            else:
+                console.print(f"serving {len(views)} recording(s): open {escape(url)}  (gRPC {escape(uri)}); "
+                              "Ctrl-C stops")
+
+        serve_forever(views, ready, host=host, port=port, web_port=web_port)
+        return
     if as_json:
         print_json(out)
     elif not quiet:

@@ -7,10 +7,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tactool.core.roles import ALL_ROLES
 from tactool.curate import provenance, rebuild
 from tactool.curate.source import Source, gate_by_episode, load, parse_episodes, present_streams, sync_quality
 from tactool.errors import DatasetError
-from tactool.roles import ALL_ROLES
 
 SUCCESS_LABELS = ("success", "failure", "unlabeled")
 

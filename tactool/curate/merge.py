@@ -2,7 +2,7 @@
 
 lerobot's aggregate_datasets joins data, videos (remuxed into shared files, never re-encoded), episode
 metadata and tasks (the union). tactool then gives the data files back the schema lerobot's recorder writes
-(tactool/dataset/merge.py), folds meta/stats.json from the episodes' stats, renumbers the per-episode
+(tactool/dataset/assemble.py), folds meta/stats.json from the episodes' stats, renumbers the per-episode
 records, recomputes the phases, and writes one manifest that lists every input's sources and keeps each
 input's own provenance inside the merge's entry.
 """
@@ -12,13 +12,13 @@ from __future__ import annotations
 import contextlib
 import copy
 import io
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tactool.curate import provenance, rebuild
-from tactool.curate.source import INFO, Source, decode_split, encode_split, load
+from tactool.curate.source import Source, load
+from tactool.dataset.layout import INFO, decode_split, encode_split
 from tactool.dataset.schema import CONTACT_GATE, EPISODE_META, MANIFEST
 from tactool.errors import DatasetError
 
@@ -36,7 +36,7 @@ class MergeResult:
 
 def check_mergeable(srcs: list[Source]) -> None:
     """Same fps, robot type and features (dtype, shape, names), and gates that mean the same thing."""
-    from tactool.dataset.merge import comparable
+    from tactool.dataset.assemble import comparable
 
     a = srcs[0]
     fa = comparable(a.info["features"])
@@ -68,11 +68,11 @@ def merge_datasets(inputs: list[Path], out: Path, *, overwrite: bool = False,
                    progress: rebuild.Progress | None = None) -> MergeResult:
     from lerobot.datasets.aggregate import aggregate_datasets
 
-    from tactool.dataset.edit import _check_target, _publish
+    from tactool.dataset import meta
+    from tactool.dataset.assemble import restore_data_schema, write_phases
     from tactool.dataset.lerobot_compat import quiet_encoders
-    from tactool.dataset.merge import _restore_data_schema, _write_phases
-    from tactool.dataset.reader import tasks as read_tasks
-    from tactool.dataset.writer import write_json
+    from tactool.dataset.publish import building, check_target
+    from tactool.files import write_json
 
     say = progress or (lambda _msg: None)
     if len(inputs) < 2:
@@ -87,43 +87,37 @@ def merge_datasets(inputs: list[Path], out: Path, *, overwrite: bool = False,
     check_mergeable(srcs)
     target = out
     for s in srcs:
-        target = _check_target(s.root, out, False, overwrite)
-    staging = target.parent / f".{target.name}.tactool-curate"
-    if staging.exists():
-        shutil.rmtree(staging)
-    target.parent.mkdir(parents=True, exist_ok=True)
+        target = check_target(s.root, out, in_place=False, overwrite=overwrite)
     offsets = []
     n = 0
     for s in srcs:
         offsets.append(n)
         n += s.n
     quiet_encoders()  # the muxer's notes on every joined video are not for the terminal
-    try:
+    with building(target, "merge", "the merged dataset", create=False) as pub:
+        staging = pub.staging
         say("aggregate")
         # lerobot draws tqdm bars on stderr for every input; the command shows its own progress
-        with contextlib.redirect_stderr(io.StringIO()):
-            aggregate_datasets([f"local/{s.root.name}" for s in srcs], f"local/{target.name}",
-                               roots=[s.root for s in srcs], aggr_root=staging)
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):
+                aggregate_datasets([f"local/{s.root.name}" for s in srcs], f"local/{target.name}",
+                                   roots=[s.root for s in srcs], aggr_root=staging)
+        except ValueError as err:  # aggregate_datasets' own checks
+            raise DatasetError(f"{target}: lerobot cannot merge these datasets: {err}") from err
         say("sidecars")
-        _restore_data_schema(staging)
+        restore_data_schema(staging)
         rebuild.write_folded_stats(staging, rebuild.episode_stats(staging), {})
         splits = _splits(srcs, offsets)
-        _set_splits(staging, splits)
+        info = meta.info(staging)
+        info["splits"] = splits
+        write_json(staging / INFO, info, "lerobot")
         for s, o in zip(srcs, offsets, strict=True):
             for e, rec in s.meta.items():
                 write_json(staging / EPISODE_META.format(index=e + o), {**copy.deepcopy(rec), "episode_index": e + o})
         write_json(staging / MANIFEST, _manifest(srcs, offsets, inputs, overwrite))
         if CONTACT_GATE in srcs[0].info["features"]:
-            _write_phases(staging, srcs[0].phase_params())
-        tasks = read_tasks(staging)
-        _publish(staging, target, False)
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the merged dataset: {err}") from err
-        if isinstance(err, ValueError):  # aggregate_datasets' own checks
-            raise DatasetError(f"{target}: lerobot cannot merge these datasets: {err}") from err
-        raise
+            write_phases(staging, srcs[0].phase_params())
+        tasks = meta.tasks(staging)
     return MergeResult(target, [s.root for s in srcs], n, sum(int(s.info["total_frames"]) for s in srcs),
                        offsets, tasks, splits)
 
@@ -139,14 +133,6 @@ def _splits(srcs: list[Source], offsets: list[int]) -> dict[str, str]:
             except ValueError as err:
                 raise DatasetError(f"{s.root / INFO}: split {name!r} = {text!r}: {err}") from err
     return {k: encode_split(v) for k, v in joined.items() if v}
-
-
-def _set_splits(root: Path, splits: dict[str, str]) -> None:
-    from tactool.dataset.edit import _read_json, _write_json
-
-    info = _read_json(root / INFO)
-    info["splits"] = splits
-    _write_json(root / INFO, info)
 
 
 def _manifest(srcs: list[Source], offsets: list[int], inputs: list[Path], overwrite: bool) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 An entry is {op, args, time, tactool_version, inputs}; `inputs` names each dataset the step read (path,
 episode and frame counts, a digest of its info.json, and for merge the inputs' own provenance), and `result`
-holds what the step decided (which episodes were kept, what was cut). schemas/manifest.schema.json.
+holds what the step decided (which episodes were kept, what was cut). tactool/schemas/manifest.schema.json.
 """
 
 from __future__ import annotations

@@ -19,9 +19,7 @@ failure leaves the source untouched and no output.
 from __future__ import annotations
 
 import os
-import shutil
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,11 +28,13 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.curate import sidecars
-from tactool.curate.source import INFO, Source, decode_split, encode_split
+from tactool.curate.source import Source
 from tactool.curate.videos import Placement, Span, image_stats, place, video_stats
-from tactool.dataset.edit import _check_target, _copy_tree, _publish, _write_json
+from tactool.dataset.layout import INFO, decode_split, encode_split
+from tactool.dataset.publish import building, check_target, copy_tree
 from tactool.dataset.schema import CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, TACTOOL_META
 from tactool.errors import DatasetError
+from tactool.files import write_json
 
 INDEX_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 Progress = Callable[[str], None]
@@ -68,32 +68,16 @@ class Result:
     notes: list[str] = field(default_factory=list)
 
 
-@contextmanager
-def _staging(target: Path) -> Iterator[Path]:
-    """A fresh staging folder beside `target`, removed if anything fails before it is published."""
-    staging = target.parent / f".{target.name}.tactool-curate"
-    if staging.exists():
-        shutil.rmtree(staging)  # left by a curation that died: it was never published
-    target.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        staging.mkdir()
-        yield staging
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the curated dataset: {err}") from err
-        raise
-
-
 def build(src: Source, out: Path | None, plan: Plan, step: dict[str, Any], *, in_place: bool = False,
           overwrite: bool = False, progress: Progress | None = None) -> Result:
     """Write `plan` applied to `src` to `out` (or in place of `src`, keeping a backup); `step` is the
     provenance entry recorded in the result's manifest."""
     say = progress or (lambda _msg: None)
-    target = _check_target(src.root, out, in_place, overwrite)
+    target = check_target(src.root, out, in_place=in_place, overwrite=overwrite)
     spans = _spans(src, plan)
-    with _staging(target) as staging:
-        _copy_tree(src.root, staging, _rewritten(src.root))
+    with building(target, "curate", "the curated dataset", in_place=in_place) as pub:
+        staging = pub.staging
+        copy_tree(src.root, staging, _rewritten(src.root))
         tasks, task_of = _tasks(src, spans, plan)
         say("data")
         scan = _write_data(src, staging, spans, task_of)
@@ -109,8 +93,7 @@ def build(src: Source, out: Path | None, plan: Plan, step: dict[str, Any], *, in
         say("sidecars")
         notes = sidecars.write(src, staging, spans, {s.new: tasks[task_of[s.new]] for s in spans}, plan.records,
                                scan.rho, step)
-        backup = _publish(staging, target, in_place)
-    return Result(target, backup, len(spans), sum(s.n for s in spans), [s.source for s in spans], vids, splits,
+    return Result(target, pub.backup, len(spans), sum(s.n for s in spans), [s.source for s in spans], vids, splits,
                   notes)
 
 
@@ -179,8 +162,8 @@ def _write_data(src: Source, dst: Path, spans: list[Span], task_of: dict[int, in
     import pyarrow.parquet as pq
     from lerobot.datasets.compute_stats import auto_downsample_height_width, sample_indices
 
+    from tactool.core.gate import gate
     from tactool.dataset.reader import data_files
-    from tactool.gate import GateParams, gate
 
     n_src = src.n
     new_of = np.full(n_src, -1, np.int64)
@@ -193,7 +176,7 @@ def _write_data(src: Source, dst: Path, spans: list[Span], task_of: dict[int, in
     numeric = _numeric_keys(src)
     image_keys = src.image_keys()
     samples = {s.new: set(sample_indices(s.n)) for s in spans if s.new in cut}
-    g0 = float(gate(np.zeros(1), GateParams(**src.manifest["gate"]["params"]))[0]) \
+    g0 = float(gate(np.zeros(1), src.gate_params())[0]) \
         if CONTACT_GATE in src.info["features"] else 0.0
     fps = src.fps
     scan = _Scan()
@@ -486,7 +469,7 @@ def _write_info(src: Source, dst: Path, spans: list[Span], tasks: list[str], spl
     info = dict(src.info)
     info.update(total_episodes=len(spans), total_frames=sum(s.n for s in spans), total_tasks=len(tasks),
                 splits=splits)
-    _write_json(dst / INFO, info)
+    write_json(dst / INFO, info, "lerobot")
 
 
 def _write_tasks(dst: Path, tasks: list[str]) -> None:
@@ -504,22 +487,22 @@ def relabel(src: Source, out: Path | None, step: dict[str, Any], *, records: dic
 
     from tactool.curate.provenance import appended
     from tactool.dataset.schema import EPISODE_META, MANIFEST
-    from tactool.dataset.writer import write_json
 
-    target = _check_target(src.root, out, in_place, overwrite)
+    target = check_target(src.root, out, in_place=in_place, overwrite=overwrite)
     records = records or {}
     for e in records:
         src.meta_of(e, "setting its labels")
     skip = {INFO, MANIFEST} | {EPISODE_META.format(index=e) for e in records}
     enc = {k: encode_split(v) for k, v in splits.items() if v} if splits is not None else \
         dict(src.info.get("splits") or {})
-    with _staging(target) as staging:
-        _copy_tree(src.root, staging, skip)
-        _write_json(staging / INFO, {**src.info, "splits": enc})
+    with building(target, "curate", "the curated dataset", in_place=in_place) as pub:
+        staging = pub.staging
+        copy_tree(src.root, staging, skip)
+        write_json(staging / INFO, {**src.info, "splits": enc}, "lerobot")
         for e, fields in records.items():
             write_json(staging / EPISODE_META.format(index=e), {**copy.deepcopy(src.meta[e]), **fields})
         write_json(staging / MANIFEST, appended(src.manifest, step))
-        backup = _publish(staging, target, in_place)
+    backup = pub.backup
     videos = sorted((target / "videos").rglob("*.mp4")) if (target / "videos").is_dir() else []
     backed = backup if backup is not None else src.root
     linked = sum(1 for v in videos if (backed / v.relative_to(target)).is_file()

@@ -21,12 +21,10 @@ NS = 1_000_000_000
 def write(src: Source, dst: Path, spans: list[Span], tasks: dict[int, str], records: dict[int, dict[str, Any]],
           rho: dict[int, npt.NDArray[np.float64]], step: dict[str, Any]) -> list[str]:
     """Write the sidecars into `dst`; returns notes for the user (episodes without a record)."""
-    from tactool.dataset.merge import _write_phases
-    from tactool.dataset.writer import write_json
-    from tactool.gate import GateParams
-
+    from tactool.dataset.assemble import write_phases
+    from tactool.files import write_json
     notes = []
-    params = GateParams(**src.manifest["gate"]["params"])
+    params = src.gate_params()
     for s in spans:
         rec = src.meta.get(s.source)
         if rec is None:
@@ -47,7 +45,7 @@ def write(src: Source, dst: Path, spans: list[Span], tasks: dict[int, str], reco
         man["sources"] = sorted(kept, key=lambda x: int(x["episode_index"]))
     write_json(dst / MANIFEST, appended(man, step))
     if CONTACT_GATE in src.info["features"]:
-        _write_phases(dst, src.phase_params())
+        write_phases(dst, src.phase_params())
     return notes
 
 
@@ -56,7 +54,7 @@ def cut(rec: dict[str, Any], s: Span, length: int, fps: float, rho: npt.NDArray[
     """A record made to describe frames [start, stop) of its episode. Per-frame entries (sync skew, stream
     gaps) are sliced and re-based and the gate summary recomputed; the streams' message counts still describe
     the whole recording, which `trimmed` says."""
-    from tactool.gate import gate
+    from tactool.core.gate import gate
 
     before = rec.get("trimmed") or {}
     offset = int(before.get("from_frame", 0))

@@ -16,11 +16,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.gate import GateParams
+from tactool.core.phases import PhaseParams
+from tactool.dataset import meta
+from tactool.dataset.layout import INFO
 from tactool.dataset.schema import CONTACT_GATE, EPISODE_META, MANIFEST
 from tactool.errors import DatasetError
-from tactool.phases import PhaseParams
-
-INFO = "meta/info.json"
 
 
 @dataclass
@@ -53,13 +54,16 @@ class Source:
         return m
 
     def phase_params(self) -> PhaseParams:
-        from tactool.dataset import phases as phases_io
+        from tactool.dataset import phasefile as phases_io
 
         stored = phases_io.read(self.root)
         if stored is not None:
             return stored[1]
-        p = (self.manifest.get("gate") or {}).get("phases")
-        return PhaseParams(**p) if isinstance(p, dict) else PhaseParams()
+        return meta.phase_params(self.manifest, self.root) or PhaseParams()
+
+    def gate_params(self) -> GateParams:
+        """The parameters the dataset's gate column was computed with (the paper's when it records none)."""
+        return meta.gate_params(self.manifest, self.root) or GateParams()
 
     def video_keys(self) -> list[str]:
         return [k for k, f in self.info["features"].items() if f.get("dtype") == "video"]
@@ -166,31 +170,3 @@ def gate_by_episode(src: Source) -> dict[int, npt.NDArray[np.float64]]:
     g = cols[CONTACT_GATE].reshape(len(ei), -1)[:, 0]
     bounds = np.searchsorted(ei, np.arange(src.n + 1))
     return {e: g[bounds[e]:bounds[e + 1]] for e in range(src.n)}
-
-
-def encode_split(episodes: list[int]) -> str:
-    """Episode indices -> info.json's split form: lerobot's "start:stop", comma-joined where the set is not
-    one range ("0:3,5:7"), which tactool.model.data.split_episodes reads back."""
-    es = sorted(set(int(e) for e in episodes))
-    parts: list[str] = []
-    i = 0
-    while i < len(es):
-        j = i
-        while j + 1 < len(es) and es[j + 1] == es[j] + 1:
-            j += 1
-        parts.append(f"{es[i]}:{es[j] + 1}")
-        i = j + 1
-    return ",".join(parts)
-
-
-def decode_split(text: str) -> list[int]:
-    """The inverse of encode_split; also single indices ("4") as split_episodes reads them."""
-    out: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            continue
-        a, colon, b = part.partition(":")
-        if not a.isdigit() or (colon and not b.isdigit()):
-            raise ValueError(f"{part!r} is not start:stop")
-        out.extend(range(int(a), int(b)) if colon else [int(a)])
-    return out

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from tactool.curate import provenance, rebuild
-from tactool.curate.source import encode_split, load
+from tactool.curate.source import load
+from tactool.dataset.layout import encode_split
 from tactool.errors import DatasetError
 
 

@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.phases import CONTACT
 from tactool.curate import provenance, rebuild
 from tactool.curate.source import Source, load, parse_episodes
 from tactool.dataset.schema import ACTION, CONTACT_GATE, SPACEMOUSE
 from tactool.errors import DatasetError
-from tactool.phases import CONTACT
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def plan_cut(episode: int, still: npt.NDArray[np.bool_], fps: float, opts: TrimO
 
 
 def plan(src: Source, opts: TrimOptions) -> list[Cut]:
-    from tactool.dataset import phases as phases_io
+    from tactool.dataset import phasefile as phases_io
     from tactool.dataset.reader import read_columns
 
     feats = src.info["features"]

@@ -119,9 +119,8 @@ def _link(s: Path, d: Path, out: Placement) -> None:
 def _reencode(src: Source, key: str, s_path: Path, d_path: Path, members: list[Span], out: Placement) -> None:
     """The kept frame ranges of one file, re-encoded into a new file with the dataset's encoder settings."""
     from lerobot.configs import encoder_config_from_video_info
-    from lerobot.datasets.dataset_tools import _keep_episodes_from_video_with_av
 
-    from tactool.dataset.lerobot_compat import quiet_encoders
+    from tactool.dataset.lerobot_compat import keep_frame_ranges, quiet_encoders
 
     quiet_encoders()  # SVT-AV1's banner and the muxer's notes are not for the terminal
     fps = src.fps
@@ -135,7 +134,7 @@ def _reencode(src: Source, key: str, s_path: Path, d_path: Path, members: list[S
             raise DatasetError(f"{s_path}: episodes {m1.source} and {m2.source} overlap in {key}")
     encoder = encoder_config_from_video_info(src.info["features"][key].get("info"))
     try:
-        _keep_episodes_from_video_with_av(s_path, d_path, [(a, b) for a, b, _ in ranges], fps, encoder)
+        keep_frame_ranges(s_path, d_path, [(a, b) for a, b, _ in ranges], fps, encoder)
     except (ValueError, OSError) as err:
         raise DatasetError(f"{s_path}: cannot re-encode {key}: {err}") from err
     written = frame_count(d_path)

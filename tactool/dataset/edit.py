@@ -13,27 +13,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from tactool.dataset import meta
+from tactool.dataset.layout import DATA_DIR, EPISODES_DIR, INFO, STATS, decode_split
+from tactool.dataset.layout import INDEX_COLUMNS as DEFAULT_KEYS  # lerobot's own: never replaced
+from tactool.dataset.publish import building, check_target, copy_tree
 from tactool.errors import DatasetError
+from tactool.files import write_bytes, write_json
 
-INFO = "meta/info.json"
-STATS = "meta/stats.json"
-DATA_DIR = "data"
-EPISODES_DIR = "meta/episodes"
-# lerobot's own per-frame columns (DEFAULT_FEATURES): never replaced, and new columns go before them
-DEFAULT_KEYS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 FLOAT_DTYPES = ("float32", "float64")
-LINK_DIRS = ("videos", "images")
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff"}
 
 
 @dataclass(frozen=True)
@@ -68,14 +62,15 @@ class _Col:
 
 
 def write_columns(src: Path, out: Path | None, columns: list[NewColumn], *, in_place: bool = False,
-                  overwrite: bool = False, sidecars: dict[str, bytes] | None = None) -> EditResult:
-    """Write `src` with `columns` replaced or added to `out` (or to `src` itself, keeping a backup)."""
+                  overwrite: bool = False, sidecars: dict[str, bytes] | None = None,
+                  tool: str = "gate") -> EditResult:
+    """Write `src` with `columns` replaced or added to `out` (or to `src` itself, keeping a backup); `tool`
+    names the staging folder (tactool.dataset.layout.staging_dir)."""
     src = Path(src)
-    target = _check_target(src, out, in_place, overwrite)
-    info = _read_json(src / INFO)
-    _check_info(src, info)
+    target = check_target(src, out, in_place=in_place, overwrite=overwrite)
+    info = meta.info(src, v3=True)
     cols = _prepare_columns(src, info, columns)
-    lengths = _episode_lengths(src)
+    lengths = meta.episode_lengths(src)
     data_files = sorted((src / DATA_DIR).rglob("*.parquet"))
     if not data_files:
         raise DatasetError(f"{src / DATA_DIR}: no parquet files")
@@ -83,82 +78,39 @@ def write_columns(src: Path, out: Path | None, columns: list[NewColumn], *, in_p
     cols = [_with_values(c, src, lengths) for c in cols]
     side = _check_sidecars(src, sidecars or {})
 
-    staging = target.parent / f".{target.name}.tactool-partial"
-    if staging.exists():
-        shutil.rmtree(staging)  # left by an earlier run that died: it was never published
-    target.parent.mkdir(parents=True, exist_ok=True)
     res = EditResult(out=target, backup=None)
-    try:
-        staging.mkdir()
+    with building(target, tool, "the edited dataset", in_place=in_place) as build:
+        staging = build.staging
         rewrite = {f.relative_to(src).as_posix() for f in data_files}
         ep_files = sorted((src / EPISODES_DIR).rglob("*.parquet"))
         rewrite |= {f.relative_to(src).as_posix() for f in ep_files}
         rewrite |= {INFO} | ({STATS} if (src / STATS).is_file() else set())
-        res.linked, res.copied = _copy_tree(src, staging, rewrite)
+        res.linked, res.copied = copy_tree(src, staging, rewrite)
         new_features = _merged_features(info["features"], cols)
         for f in data_files:
             _rewrite_data(f, staging / f.relative_to(src), cols, positions[f], new_features)
         episode_stats = _episode_stats(cols)
         for f in ep_files:
             _rewrite_episodes(f, staging / f.relative_to(src), cols, episode_stats)
-        _write_json(staging / INFO, {**info, "features": new_features})
+        write_json(staging / INFO, {**info, "features": new_features}, "lerobot")
         if (src / STATS).is_file():
-            _write_json(staging / STATS, _merged_stats(src / STATS, cols, episode_stats))
+            write_json(staging / STATS, _merged_stats(src / STATS, cols, episode_stats), "lerobot")
         for rel, blob in side.items():
             dst = staging / rel
             if dst.is_symlink() or dst.exists():
                 dst.unlink()  # a hardlinked copy: writing through it would change the source
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            dst.write_bytes(blob)
+            write_bytes(dst, blob)
         res.rewritten = sorted(rewrite | set(side))
-        res.backup = _publish(staging, target, in_place)
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the edited dataset: {err}") from err
-        raise
+    res.backup = build.backup
     return res
 
 
-def _check_target(src: Path, out: Path | None, in_place: bool, overwrite: bool) -> Path:
-    if not (src / INFO).is_file():
-        raise DatasetError(f"{src}: not a LeRobot dataset (no {INFO})")
-    if in_place:
-        if out is not None:
-            raise DatasetError(f"{src}: give either an output folder or in_place, not both")
-        return src
-    if out is None:
-        raise DatasetError(f"{src}: no output folder given (or use in_place)")
-    out = Path(out)
-    s, o = src.resolve(), out.resolve()
-    if o == s or s in o.parents:
-        raise DatasetError(f"{out}: the output must be outside the source dataset {src}")
-    if o in s.parents:
-        raise DatasetError(f"{out}: the output would contain (and replace) the source dataset {src}")
-    if (out.exists() or out.is_symlink()) and not overwrite:
-        raise DatasetError(f"{out} already exists (use --overwrite to replace it)")
-    return out
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as err:
-        raise DatasetError(f"{path}: cannot read it: {err}") from err
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    # lerobot's write_json layout, so the entries this edit leaves alone keep their bytes
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump(obj, f, indent=4, ensure_ascii=False)
 
 
-def _check_info(src: Path, info: Any) -> None:
-    where = src / INFO
-    if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
-        raise DatasetError(f"{where}: no features")
-    if info.get("codebase_version") != "v3.0":
-        raise DatasetError(f"{where}: codebase_version {info.get('codebase_version')!r}, expected 'v3.0'")
 
 
 def _prepare_columns(src: Path, info: dict[str, Any], columns: list[NewColumn]) -> list[_Col]:
@@ -191,26 +143,6 @@ def _prepare_columns(src: Path, info: dict[str, Any], columns: list[NewColumn]) 
     return cols
 
 
-def _episode_lengths(src: Path) -> dict[int, int]:
-    """episode_index -> length from meta/episodes (the dataset's own account of its episodes)."""
-    import pyarrow.parquet as pq
-
-    files = sorted((src / EPISODES_DIR).rglob("*.parquet"))
-    if not files:
-        raise DatasetError(f"{src / EPISODES_DIR}: no parquet files")
-    lengths: dict[int, int] = {}
-    for f in files:
-        try:
-            t = pq.read_table(f, columns=["episode_index", "length"])
-        except Exception as err:
-            raise DatasetError(f"{f}: cannot read episode_index/length: {err}") from err
-        for e, n in zip(t["episode_index"].to_pylist(), t["length"].to_pylist(), strict=True):
-            if int(e) in lengths:
-                raise DatasetError(f"{f}: episode {e} is listed twice")
-            lengths[int(e)] = int(n)
-    if not lengths:
-        raise DatasetError(f"{src / EPISODES_DIR}: no episodes")
-    return lengths
 
 
 def _row_positions(src: Path, files: list[Path], lengths: dict[int, int]) -> dict[Path, npt.NDArray[np.int64]]:
@@ -288,36 +220,6 @@ def _check_sidecars(src: Path, sidecars: dict[str, bytes]) -> dict[str, bytes]:
     return out
 
 
-def _copy_tree(src: Path, dst: Path, skip: set[str]) -> tuple[int, int]:
-    """Copy `src` into `dst` except `skip`; videos and images hardlinked where the filesystem allows."""
-    linked = copied = 0
-    for dirpath, dirnames, filenames in os.walk(src):
-        d = Path(dirpath)
-        rel_dir = d.relative_to(src)
-        (dst / rel_dir).mkdir(parents=True, exist_ok=True)
-        for name in dirnames + filenames:
-            s = d / name
-            rel = (rel_dir / name).as_posix()
-            t = dst / rel_dir / name
-            if rel in skip:
-                continue  # written anew: never through a link
-            if s.is_symlink():
-                os.symlink(os.readlink(s), t)
-                copied += 1
-                continue
-            if name in dirnames:
-                continue
-            if rel.split("/", 1)[0] in LINK_DIRS or s.suffix.lower() in IMAGE_SUFFIXES:
-                try:
-                    os.link(s, t)
-                    linked += 1
-                    continue
-                except OSError:
-                    pass  # another filesystem, or one without hardlinks: copy
-            shutil.copy2(s, t)
-            copied += 1
-        dirnames[:] = [n for n in dirnames if not (d / n).is_symlink()]
-    return linked, copied
 
 
 def _merged_features(features: dict[str, Any], cols: list[_Col]) -> dict[str, Any]:
@@ -472,7 +374,7 @@ def _merged_stats(path: Path, cols: list[_Col], stats: dict[str, dict[int, dict[
     from lerobot.datasets.compute_stats import aggregate_stats
     from lerobot.datasets.utils import serialize_dict
 
-    old = _read_json(path)
+    old = meta.read_json(path)
     if not isinstance(old, dict):
         raise DatasetError(f"{path}: not a JSON object")
     out = dict(old)
@@ -487,50 +389,18 @@ def _merged_stats(path: Path, cols: list[_Col], stats: dict[str, dict[int, dict[
     return out
 
 
-def _publish(staging: Path, target: Path, in_place: bool) -> Path | None:
-    """Rename the finished staging folder into place; returns the backup folder of an in-place edit."""
-    if in_place:
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
-        backup = target.parent / f"{target.name}.backup-{stamp}"
-        k = 1
-        while backup.exists():
-            backup = target.parent / f"{target.name}.backup-{stamp}-{k}"
-            k += 1
-        target.rename(backup)
-        try:
-            staging.rename(target)
-        except OSError:
-            backup.rename(target)
-            raise
-        return backup
-    old = None
-    if target.exists() or target.is_symlink():
-        old = target.parent / f".{target.name}.tactool-old"
-        if old.is_dir() and not old.is_symlink():
-            shutil.rmtree(old)
-        elif old.exists() or old.is_symlink():
-            old.unlink()
-        target.rename(old)
-    staging.rename(target)
-    if old is not None:
-        if old.is_dir() and not old.is_symlink():
-            shutil.rmtree(old)
-        else:
-            old.unlink()
-    return None
-
 
 def set_splits(root: Path, splits: dict[str, str]) -> None:
-    """Replace info.json's splits ({"train": "0:24", "val": "24:32"}, lerobot's "start:stop" form) in place;
-    written to a temporary file and renamed."""
-    info = _read_json(root / INFO)
-    _check_info(root, info)
+    """Replace info.json's splits ({"train": "0:24", "val": "24:32,40:42"}, tactool.dataset.layout's codec)
+    in place, atomically."""
+    info = meta.info(root, v3=True)
     n = int(info.get("total_episodes", 0))
     for name, span in splits.items():
-        a, _, b = span.partition(":")
-        if not (a.isdigit() and b.isdigit() and 0 <= int(a) <= int(b) <= n):
-            raise DatasetError(f"{root / INFO}: split {name!r} = {span!r} is not start:stop within 0..{n}")
+        try:
+            episodes = decode_split(span)
+        except ValueError as err:
+            raise DatasetError(f"{root / INFO}: split {name!r} = {span!r}: {err}") from err
+        if bad := [e for e in episodes if not 0 <= e < n]:
+            raise DatasetError(f"{root / INFO}: split {name!r} = {span!r}: episode {bad[0]} is not in 0..{n - 1}")
     info["splits"] = dict(splits)
-    tmp = root / (INFO + ".tmp")
-    _write_json(tmp, info)
-    tmp.replace(root / INFO)
+    write_json(root / INFO, info, "lerobot")

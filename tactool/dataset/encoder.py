@@ -1,5 +1,6 @@
-"""tactool's streaming video encoder: lerobot's StreamingVideoEncoder protocol (per-camera threads fed by
-queues, one temporary mp4 per camera and episode, image stats returned with the result), with three
+"""The encoder thread of tactool's streaming video encoder, which follows lerobot's StreamingVideoEncoder
+protocol (per-camera threads fed by queues, one temporary mp4 per camera and episode, image stats returned with
+the result; the subclass that plugs it into lerobot is in tactool.dataset.lerobot_compat), with three
 differences that matter for conversion:
 
 - it never drops a frame: a full queue blocks the reader (back-pressure) instead of discarding the frame;
@@ -13,13 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import queue
-import tempfile
 import threading
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 STATS_EVERY = 5
 
@@ -89,69 +87,3 @@ class FrameEncoderThread(threading.Thread):
                 with contextlib.suppress(Exception):
                     container.close()
             self.result_queue.put(("error", f"{type(err).__name__}: {err}"))
-
-
-def blocking_encoder_class() -> Any:
-    from lerobot.datasets.video_utils import StreamingVideoEncoder
-
-    class BlockingStreamingEncoder(StreamingVideoEncoder):
-        fed: dict[str, int]
-        _episode_active: bool
-
-        def start_episode(self, video_keys: list[str], temp_dir: Path,
-                          depth_video_keys: list[str] | None = None) -> None:
-            if depth_video_keys:
-                raise ValueError("tactool's video encoder handles RGB cameras only")
-            if self._episode_active:
-                self.cancel_episode()
-            self._dropped_frames.clear()
-            self.fed = {}
-            for key in video_keys:
-                fq: queue.Queue[Any] = queue.Queue(maxsize=self.queue_maxsize)
-                rq: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=1)
-                stop = threading.Event()
-                path = Path(tempfile.mkdtemp(dir=temp_dir)) / f"{key.replace('/', '_')}_streaming.mp4"
-                th = FrameEncoderThread(path, self.fps, self._rgb_encoder, fq, rq, stop, self._encoder_threads)
-                th.start()
-                self._frame_queues[key] = fq
-                self._result_queues[key] = rq
-                self._threads[key] = th
-                self._stop_events[key] = stop
-                self._video_paths[key] = path
-                self.fed[key] = 0
-            self._episode_active = True
-
-        def feed_frame(self, video_key: str, image: np.ndarray) -> None:
-            thread = self._threads[video_key]
-            q = self._frame_queues[video_key]
-            while True:
-                if not thread.is_alive():
-                    raise RuntimeError(f"video encoder for {video_key} stopped: {self._error(video_key)}")
-                try:
-                    # No copy: tactool hands over a fresh array per decoded frame and never mutates it.
-                    q.put(image, timeout=0.5)
-                    break
-                except queue.Full:
-                    continue
-            self.fed[video_key] += 1
-
-        def _error(self, video_key: str) -> str:
-            try:
-                status, msg = self._result_queues[video_key].get_nowait()
-            except queue.Empty:
-                return "no error reported"
-            return str(msg) if status == "error" else "exited early"
-
-        def finish_episode(self) -> dict[str, tuple[Path, dict[str, Any] | None]]:
-            import av
-
-            fed = dict(self.fed)
-            results: dict[str, tuple[Path, dict[str, Any] | None]] = super().finish_episode()
-            for key, (path, _stats) in results.items():
-                with av.open(str(path)) as c:
-                    frames = c.streams.video[0].frames
-                if frames != fed[key]:
-                    raise RuntimeError(f"video of {key} holds {frames} frames, {fed[key]} were written")
-            return results
-
-    return BlockingStreamingEncoder

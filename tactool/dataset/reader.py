@@ -2,47 +2,21 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, EPISODE_META, MANIFEST, TACTOOL_META
+from tactool.dataset.layout import DATA_DIR, INDEX_COLUMNS
+from tactool.dataset.meta import episode_record, episode_records, episodes_table, info, is_dataset, manifest, tasks
+from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO
 from tactool.errors import DatasetError
 
-
-def is_dataset(path: Path) -> bool:
-    return (path / "meta" / "info.json").is_file()
-
-
-def info(root: Path) -> dict[str, Any]:
-    p = root / "meta" / "info.json"
-    try:
-        out: dict[str, Any] = json.loads(p.read_text())
-    except (OSError, ValueError) as err:
-        raise DatasetError(f"{p}: cannot read LeRobot info: {err}") from err
-    return out
-
-
-def manifest(root: Path) -> dict[str, Any] | None:
-    p = root / MANIFEST
-    return json.loads(p.read_text()) if p.is_file() else None
-
-
-INDEX_COLUMNS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
-
-
-def episode_meta_of(root: Path, index: int) -> dict[str, Any] | None:
-    """One episode's tactool metadata, or None."""
-    p = root / EPISODE_META.format(index=index)
-    return json.loads(p.read_text()) if p.is_file() else None
-
-
-def episode_meta(root: Path) -> list[dict[str, Any]]:
-    d = root / TACTOOL_META / "episodes"
-    return [json.loads(p.read_text()) for p in sorted(d.glob("episode_*.json"))] if d.is_dir() else []
+# the metadata readers live in tactool.dataset.meta; these names stay importable from here for a while
+episode_meta_of, episode_meta = episode_record, episode_records
+__all__ = ["data_files", "episode_meta", "episode_meta_of", "episodes_table", "float_features", "info",
+           "is_dataset", "manifest", "read_columns", "summarize", "tasks"]
 
 
 def _column_numpy(col: Any, name: str) -> npt.NDArray[Any]:
@@ -63,9 +37,9 @@ def _column_numpy(col: Any, name: str) -> npt.NDArray[Any]:
 
 
 def data_files(root: Path) -> list[Path]:
-    files = sorted((root / "data").rglob("*.parquet"))
+    files = sorted((root / DATA_DIR).rglob("*.parquet"))
     if not files:
-        raise DatasetError(f"{root}: no data/*.parquet files")
+        raise DatasetError(f"{root}: no {DATA_DIR}/*.parquet files")
     return files
 
 
@@ -100,20 +74,6 @@ def _int_array(values: list[int]) -> Any:
     return pa.array(values, type=pa.int64())
 
 
-def episodes_table(root: Path) -> list[dict[str, Any]]:
-    """meta/episodes/**/*.parquet without the per-episode stats columns, one dict per episode, by index."""
-    import pyarrow.parquet as pq
-
-    rows: list[dict[str, Any]] = []
-    files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
-    if not files:
-        raise DatasetError(f"{root}: no meta/episodes/*.parquet files")
-    for f in files:
-        names = [n for n in pq.read_schema(f).names if not n.startswith("stats/")]
-        rows.extend(pq.read_table(f, columns=names).to_pylist())
-    return sorted(rows, key=lambda r: int(r["episode_index"]))
-
-
 def float_features(inf: dict[str, Any]) -> dict[str, list[str]]:
     """Numeric per-frame features -> dimension names."""
     out: dict[str, list[str]] = {}
@@ -127,16 +87,6 @@ def float_features(inf: dict[str, Any]) -> dict[str, list[str]]:
         out[key] = [str(x) for x in names] if isinstance(names, list) and len(names) == n else \
             [f"{key.rsplit('.', 1)[-1]}_{i}" for i in range(n)]
     return out
-
-
-def tasks(root: Path) -> list[str]:
-    import pandas as pd
-
-    p = root / "meta" / "tasks.parquet"
-    if not p.is_file():
-        return []
-    df = pd.read_parquet(p)
-    return [str(t) for t in df.index] if "task_index" in df.columns else [str(t) for t in df.iloc[:, 0]]
 
 
 def summarize(root: Path) -> dict[str, Any]:

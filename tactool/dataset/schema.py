@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from tactool.episode import SPACEMOUSE_NAMES, STATE_NAMES
-from tactool.roles import FEATURE_KEY, TACTILE_ROLES
+from tactool.core.episode import SPACEMOUSE_NAMES, STATE_NAMES
+from tactool.core.roles import FEATURE_KEY, TACTILE_ROLES
 
 TactileStorage = Literal["video", "image"]
 

@@ -25,9 +25,13 @@ import signal
 from pathlib import Path
 from typing import Any
 
+from tactool.dataset import layout
+from tactool.dataset.layout import SHARD_META
+from tactool.dataset.publish import replace_dir
+from tactool.dataset.settings import differences
 from tactool.errors import DatasetError
+from tactool.files import write_text
 
-SHARD_META = "meta/tactool/shard.json"
 _KILL_ENV = "TACTOOL_KILL_AT"  # "point" or "point:N": SIGKILL the process there (crash tests)
 _hits: dict[str, int] = {}
 
@@ -47,11 +51,8 @@ def failpoint(name: str) -> None:
 
 
 def staging_dir(out: Path) -> Path:
-    return out.parent / f".{out.name}.tactool-partial"
-
-
-def _diff(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    return [f"{k}: {a.get(k)!r} then, {b.get(k)!r} now" for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)]
+    """convert's staging folder for `out` (the other tools have their own: layout.staging_dir)."""
+    return layout.staging_dir(out, "partial")
 
 
 def cleanup_published(out: Path) -> bool:
@@ -73,7 +74,7 @@ class Staging:
         self.final = self.root / "final"
         self._recover(job, resume=resume, overwrite=overwrite)
         self.shards.mkdir(parents=True, exist_ok=True)
-        (self.root / "job.json").write_text(json.dumps(job, indent=1, sort_keys=True) + "\n")
+        write_text(self.root / "job.json", json.dumps(job, indent=1, sort_keys=True) + "\n")
 
     @classmethod
     def attach(cls, out: Path) -> Staging:
@@ -107,7 +108,7 @@ class Staging:
         old = json.loads((root / "job.json").read_text()) if (root / "job.json").exists() else job
         if old != job:
             raise DatasetError(f"{self.out}: --resume: the staged episodes in {root} were converted with other "
-                               f"options ({'; '.join(_diff(old, job))}); use the same options, or --overwrite "
+                               f"options ({'; '.join(differences(old, job))}); use the same options, or --overwrite "
                                "to start over")
         if (root / "READY").exists():
             return  # the merged dataset is complete: publish() finishes the renames
@@ -159,14 +160,11 @@ class Staging:
 
     def mark_ready(self) -> None:
         failpoint("merged")
-        (self.root / "READY").write_text("")
+        write_text(self.root / "READY", "")
 
     def publish(self) -> Path:
         """final/ -> the target; an existing target goes to previous/ first and is deleted with the staging."""
-        if self.out.exists():
-            self.out.rename(self.root / "previous")
-        failpoint("swapped")
-        self.final.rename(self.out)
+        replace_dir(self.final, self.out, self.root / "previous", between=lambda: failpoint("swapped"))
         failpoint("published")
         shutil.rmtree(self.root)
         return self.out

@@ -8,8 +8,6 @@ keeps every finished episode and `--resume` picks up from there.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import shutil
 import time
@@ -24,7 +22,14 @@ import numpy as np
 import numpy.typing as npt
 
 import tactool
-from tactool.dataset import lerobot_compat, merge
+from tactool.core.episode import STATE_NAMES, Episode
+from tactool.core.gate import Gated, GateParams, gate
+from tactool.core.phases import PhaseParams
+from tactool.core.roles import FEATURE_KEY, FPS, IMAGE_ROLES
+from tactool.dataset import assemble as merge
+from tactool.dataset import lerobot_compat
+from tactool.dataset import meta as ds_meta
+from tactool.dataset.layout import SHARD_META
 from tactool.dataset.schema import (
     ACTION,
     CONTACT_DELTA,
@@ -36,13 +41,10 @@ from tactool.dataset.schema import (
     TactileStorage,
     build_features,
 )
-from tactool.dataset.staging import SHARD_META, Staging, cleanup_published, staging_dir
-from tactool.episode import STATE_NAMES, Episode
+from tactool.dataset.settings import ConversionSettings
+from tactool.dataset.staging import Staging, cleanup_published, staging_dir
 from tactool.errors import DatasetError, TactoolError
-from tactool.gate import GateParams, GateState, gate
-from tactool.phases import PhaseParams
-from tactool.roles import FEATURE_KEY, FPS, IMAGE_ROLES
-from tactool.sync import SyncSettings
+from tactool.files import sha256_of, write_json
 
 
 @dataclass(frozen=True)
@@ -57,43 +59,6 @@ class WriterOptions:
     overwrite: bool = False
     encoder_threads: int | None = None  # threads per video encoder (None: the cores shared among the videos)
     cores: int | None = None  # cores this writer may use (None: all this process may run on); parallel runs split them
-
-
-def sha256_of(path: Path) -> tuple[int, str]:
-    """(size, sha256) of a file, or of a bag folder's files in name order."""
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    h = hashlib.sha256()
-    size = 0
-    for f in files:
-        if path.is_dir():
-            h.update(str(f.relative_to(path)).encode())
-        with f.open("rb") as fh:
-            while chunk := fh.read(1 << 22):
-                h.update(chunk)
-                size += len(chunk)
-    return size, h.hexdigest()
-
-
-def jsonable(x: Any) -> Any:
-    """numpy arrays/scalars and paths -> plain JSON values, recursively."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
-def write_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(jsonable(obj), indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
 
 
 def available_cores() -> int:
@@ -117,32 +82,21 @@ def encoder_config(opts: WriterOptions) -> Any:
         raise DatasetError(f"--vcodec {opts.vcodec}: {err}") from err
 
 
-def writer_settings(opts: WriterOptions, sync: SyncSettings, action_mode: str) -> dict[str, Any]:
-    """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
-    return jsonable({
-        "gate": opts.gate.to_dict(), "gate_resize": opts.gate_resize,
-        "tactile_storage": opts.tactile_storage, "vcodec": opts.vcodec, "crf": opts.crf,
-        "phases": opts.phases.to_dict(), "sync": sync.to_dict(), "action_mode": action_mode,
-    })
-
-
 class ShardWriter:
     """Write episodes into finished single-episode shards of a staging folder, with no place in a dataset
     yet. DatasetWriter adds that bookkeeping; the worker processes of `convert --workers` use this alone,
     each on the staging folder their parent owns (Staging.attach)."""
 
-    def __init__(self, out: Path, stage: Staging, options: WriterOptions, sync: SyncSettings, action_mode: str,
+    def __init__(self, out: Path, stage: Staging, options: WriterOptions, settings: ConversionSettings,
                  *, rgb: Any = None) -> None:
         self.out = out
         self.stage = stage
         self.opts = options
-        self.sync = sync
-        self.action_mode = action_mode
+        self.settings = settings
         self._rgb = encoder_config(options) if rgb is None else rgb
         self.features: dict[str, Any] | None = None  # an episode whose features differ is refused
         self.staged: dict[str, dict[str, Any]] = {}  # sha256 -> shard.json of the finished shards
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
-        self.gate_seconds = 0.0
 
     def _create(self, root: Path, features: dict[str, dict[str, Any]]) -> Any:
         lerobot_compat.quiet_encoders()
@@ -159,12 +113,11 @@ class ShardWriter:
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
         )
 
-    def write_shard(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
-                    on_frame: Callable[[int], None] | None = None,
+    def write_shard(self, ep: Episode, frames: Iterator[Gated], on_frame: Callable[[int], None] | None = None,
                     digest: tuple[int, str] | None = None) -> tuple[Path, dict[str, Any]]:
-        """Stream one episode into a shard of its own; on any error nothing of it remains. Returns the
-        shard and its shard.json. `digest` is the log's (size, sha256) when the caller hashed it already."""
-        gate_state = GateState(self.opts.gate, self.opts.gate_resize)
+        """Stream one episode's gated frames into a shard of its own; on any error nothing of it remains.
+        Returns the shard and its shard.json. `digest` is the log's (size, sha256) when the caller hashed it
+        already."""
         rho = np.zeros(ep.length)
         delta = np.zeros((ep.length, 2))
         started = time.perf_counter()
@@ -173,18 +126,14 @@ class ShardWriter:
         ds: Any = None
         feats: dict[str, dict[str, Any]] = {}
         try:
-            for k, fr in enumerate(frames):
+            for k, gf in enumerate(frames):
                 if k == 0:
-                    feats = self._check_features(ep, fr)
+                    feats = self._check_features(ep, gf.images)
                     ds = self._create(tmp, feats)
-                # CPU time of this thread: wall time here would count waits for the GIL, which the video
-                # encoder threads hold in turn, as gate time.
-                t0 = time.thread_time()
-                dl, dr, r, g = gate_state.step(fr.get("tactile_left"), fr.get("tactile_right"))
-                self.gate_seconds += time.thread_time() - t0
-                delta[k] = (dl, dr)
-                rho[k] = r
-                frame: dict[str, Any] = {FEATURE_KEY[role]: img for role, img in fr.items()}
+                delta[k] = gf.delta
+                rho[k] = r = gf.rho
+                g = gf.gate
+                frame: dict[str, Any] = {FEATURE_KEY[role]: img for role, img in gf.images.items()}
                 frame[STATE] = ep.state[k]
                 frame[ACTION] = ep.action[k]
                 frame[SPACEMOUSE] = ep.spacemouse[k]
@@ -196,8 +145,8 @@ class ShardWriter:
                 ds.add_frame(frame)
                 if on_frame is not None:
                     on_frame(k + 1)
-            if ds is None or ds.writer.episode_buffer["size"] != ep.length:
-                got = 0 if ds is None else ds.writer.episode_buffer["size"]
+            if ds is None or lerobot_compat.buffered_frames(ds) != ep.length:
+                got = 0 if ds is None else lerobot_compat.buffered_frames(ds)
                 raise DatasetError(f"{ep.source_path}: {got} frames read, the grid has {ep.length}")
             ds.save_episode()
             ds.finalize()
@@ -265,12 +214,11 @@ class DatasetWriter(ShardWriter):
     With `append`, an existing dataset at `out` is the base the new episodes follow.
     """
 
-    def __init__(self, out: Path, options: WriterOptions, sync: SyncSettings, action_mode: str, *,
-                 job: dict[str, Any] | None = None, resume: bool = False, append: bool = False) -> None:
+    def __init__(self, out: Path, options: WriterOptions, settings: ConversionSettings, *,
+                 resume: bool = False, append: bool = False) -> None:
         self.base: Path | None = None
         self.base_manifest: dict[str, Any] = {}
         rgb = encoder_config(options)  # a bad codec fails before anything is written
-        settings = writer_settings(options, sync, action_mode)
         finished_earlier = cleanup_published(out)
         if append and out.exists() and not (staging_dir(out) / "READY").exists():
             self.base = out
@@ -281,21 +229,17 @@ class DatasetWriter(ShardWriter):
             raise DatasetError(f"{out} already exists ({why}): use --overwrite to replace it, or --append to add "
                                "logs to it")
         out.parent.mkdir(parents=True, exist_ok=True)
-        stage = Staging(out, {**settings, **(job or {}), "append": append, "overwrite": options.overwrite},
+        stage = Staging(out, {**settings.to_json(), "append": append, "overwrite": options.overwrite},
                         resume=resume, overwrite=options.overwrite)
-        super().__init__(out, stage, options, sync, action_mode, rgb=rgb)
+        super().__init__(out, stage, options, settings, rgb=rgb)
         self.staged = self.stage.staged()
-        base_info = merge.read_info(self.base) if self.base is not None else None
+        base_info = ds_meta.info(self.base) if self.base is not None else None
         self.features = merge.comparable(base_info["features"]) if base_info else None
         self.base_episodes = int(base_info["total_episodes"]) if base_info else 0
         self.order: list[Path] = []  # shards in episode order
         self.sources: list[dict[str, Any]] = []
         self.records: list[dict[str, Any]] = []
         self.merge_seconds = 0.0
-
-    def settings(self) -> dict[str, Any]:
-        """What the episodes' content depends on, as JSON: a resume or an append must use the same."""
-        return writer_settings(self.opts, self.sync, self.action_mode)
 
     def in_base(self, sha: str) -> int | None:
         """Episode index of a log with this hash in the dataset appended to, if it is there."""
@@ -310,13 +254,6 @@ class DatasetWriter(ShardWriter):
         if meta is None:
             return None
         return self.add(self.stage.shards / sha, meta, path)
-
-    def write_episode(self, ep: Episode, frames: Iterator[dict[str, npt.NDArray[np.uint8]]],
-                      on_frame: Callable[[int], None] | None = None,
-                      digest: tuple[int, str] | None = None) -> dict[str, Any]:
-        """Write one episode's shard and give it the next place in the dataset; returns its record."""
-        shard, meta = self.write_shard(ep, frames, on_frame, digest)
-        return self.add(shard, meta, ep.source_path)
 
     def add(self, shard: Path, meta: dict[str, Any], path: Path) -> dict[str, Any]:
         """Give a finished shard the next place in the dataset (`path`: its log); returns its record."""
@@ -366,9 +303,9 @@ class DatasetWriter(ShardWriter):
             "lerobot_version": lerobot_compat.lerobot_version(),
             "created_utc": now,
             "gate": self._gate_section(),
-            "sync": self.sync.to_dict(),
+            "sync": self.settings.sync.to_dict(),
             "state_names": list(STATE_NAMES),
-            "action": {"mode": self.action_mode, "names": (self.features or {}).get(ACTION, {}).get("names")},
+            "action": {"mode": self.settings.action_mode, "names": (self.features or {}).get(ACTION, {}).get("names")},
             "tactile_storage": self.opts.tactile_storage,
             "video": {"vcodec": self.opts.vcodec, "crf": self.opts.crf},
             "sources": self.sources,

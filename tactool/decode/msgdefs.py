@@ -15,12 +15,6 @@ MSG_DIR = Path(__file__).parent / "msgs"
 RosVersion = Literal["ros1", "ros2"]
 
 
-def msg_text(ros: RosVersion, msgtype: str) -> str:
-    """Text of a shipped .msg file, msgtype like "franka_msgs/FrankaState" or "franka_msgs/msg/FrankaState"."""
-    pkg, *_, name = msgtype.split("/")
-    return (MSG_DIR / ros / pkg / f"{name}.msg").read_text()
-
-
 @cache
 def custom_types(ros: RosVersion) -> dict[str, Any]:
     """All shipped types as rosbags type definitions, ready for `typestore.register`."""
@@ -31,7 +25,3 @@ def custom_types(ros: RosVersion) -> dict[str, Any]:
         name = f"{path.parent.name}/msg/{path.stem}"
         types.update(get_types_from_msg(path.read_text(), name))
     return types
-
-
-def shipped_msgtypes() -> list[str]:
-    return sorted(f"{p.parent.name}/msg/{p.stem}" for p in (MSG_DIR / "ros2").glob("*/*.msg"))

@@ -57,6 +57,8 @@ def transform_from_column_major(value: Any, what: str = "O_T_EE") -> F64 | None:
 
 
 def _quat_matrix(x: float, y: float, z: float, w: float) -> F64:
+    """geometry_msgs/Quaternion (scalar-last, any length) -> 3x3 rotation; this formula rather than scipy's, as
+    tactool.core.kinematics explains (the matrix goes on to rotation_from_matrix)."""
     n = x * x + y * y + z * z + w * w
     if not np.isfinite(n):
         raise MessageError(f"pose orientation quaternion ({x}, {y}, {z}, {w}) is not finite")

@@ -3,7 +3,6 @@ staging folder that is renamed into place only when the whole export is written.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -14,10 +13,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.episode import STATE_NAMES
+from tactool.core.roles import FEATURE_KEY, IMAGE_ROLES
+from tactool.dataset.publish import building, check_target
 from tactool.dataset.schema import ACTION, CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, SPACEMOUSE, STATE
-from tactool.episode import STATE_NAMES
 from tactool.errors import DatasetError
-from tactool.roles import FEATURE_KEY, IMAGE_ROLES
 
 F64 = npt.NDArray[np.float64]
 Progress = Callable[[int, int], None]  # (frames done, frames in all)
@@ -149,24 +149,12 @@ def notes_text(meta: dict[str, Any]) -> str | None:
 
 @contextmanager
 def staged(src: Path, out: Path, overwrite: bool) -> Iterator[Path]:
-    """A hidden folder beside `out` to write into; renamed to `out` when the block ends without an error,
-    deleted otherwise. An existing `out` is refused unless `overwrite`, and replaced only at the rename."""
-    from tactool.dataset.edit import _check_target, _publish
-
-    target = _check_target(src, out, in_place=False, overwrite=overwrite)
-    staging = target.parent / f".{target.name}.tactool-partial"
-    if staging.exists():
-        shutil.rmtree(staging)  # left by an export that died: it was never published
-    target.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        staging.mkdir()
-        yield staging
-        _publish(staging, target, in_place=False)
-    except BaseException as err:
-        shutil.rmtree(staging, ignore_errors=True)
-        if isinstance(err, OSError):
-            raise DatasetError(f"{target}: cannot write the export: {err}") from err
-        raise
+    """A staging folder of the export's own beside `out` to write into; renamed to `out` when the block ends
+    without an error, deleted otherwise. An existing `out` is refused unless `overwrite`, and replaced only at
+    the rename."""
+    target = check_target(src, out, in_place=False, overwrite=overwrite)
+    with building(target, "export", "the export") as build:
+        yield build.staging
 
 
 def run_export(src: Path, out: Path, episodes: list[int] | None, overwrite: bool,

@@ -1,4 +1,4 @@
-"""A tactool dataset -> the Dream-Tac authors' HDF5 layout, one file per episode (schemas/dreamtac-hdf5.md)."""
+"""A tactool dataset -> the Dream-Tac authors' HDF5 layout, one file per episode (tactool/schemas/dreamtac-hdf5.md)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 import tactool
+from tactool.core.roles import IMAGE_ROLES
 from tactool.dataset.schema import ACTION, CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, SPACEMOUSE
 from tactool.errors import DatasetError
 from tactool.interop.common import ExportResult, Progress, SourceEpisode, notes_text, run_export
-from tactool.roles import IMAGE_ROLES
 from tactool.sources import hdf5 as layout
 
 # role -> camera name in the file: the inverse of the reader's default guess, so an export reads back as it was

@@ -1,4 +1,4 @@
-"""A dataset -> tactool's folder format (schemas/folder-format.md), one folder per episode, written to be read
+"""A dataset -> tactool's folder format (tactool/schemas/folder-format.md), one folder per episode, written to be read
 back by tactool/sources/folder.py: PNG frames (lossless, so re-importing gives back exactly the pixels the
 dataset holds), robot_state.csv with the end-effector transform, spacemouse.csv and episode.json."""
 
@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from tactool.core.kinematics import matrix_from_rotvec
 from tactool.dataset.schema import SPACEMOUSE
 from tactool.errors import DatasetError
 from tactool.interop.common import ExportResult, Progress, SourceEpisode, notes_text, run_export
-from tactool.kinematics import matrix_from_rotvec
 from tactool.sources.folder import EE_COLS, Q_COLS, SPACEMOUSE_AXES, SPACEMOUSE_BUTTONS
 from tactool.sources.hdf5 import grid_times
 

@@ -9,6 +9,7 @@ package is cheap. Nothing here downloads: pretrained weights come from a local p
 
 from __future__ import annotations
 
-from tactool.latent.encoders import DEFAULT_SIZE, ENCODER_NAMES, Encoder, make_encoder
+from tactool.latent.base import DEFAULT_SIZE, Encoder
+from tactool.latent.encoders import ENCODER_NAMES, make_encoder
 
 __all__ = ["DEFAULT_SIZE", "ENCODER_NAMES", "Encoder", "make_encoder"]

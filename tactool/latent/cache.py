@@ -14,13 +14,13 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from tactool.errors import TactoolError
+from tactool.files import atomic_open
 
 F32 = npt.NDArray[np.float32]
 I64 = npt.NDArray[np.int64]
@@ -100,13 +100,6 @@ class LatentCache:
             idx, lat = np.concatenate([old[0][keep], idx]), np.concatenate([old[1][keep], lat])
         order = np.argsort(idx, kind="stable")
         p = self.path(fingerprint, encoder_key, episode, feature)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=p.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, frame_index=idx[order], latents=lat[order], fingerprint=np.str_(fingerprint),
-                         encoder_key=np.str_(encoder_key), feature=np.str_(feature))
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(p, "wb") as f:
+            np.savez(f, frame_index=idx[order], latents=lat[order], fingerprint=np.str_(fingerprint),
+                     encoder_key=np.str_(encoder_key), feature=np.str_(feature))

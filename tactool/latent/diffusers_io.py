@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from tactool.errors import TactoolError, one_line
-from tactool.latent.encoders import files_digest
+from tactool.latent.base import files_digest
 
 WEIGHTS = "diffusion_pytorch_model.safetensors"
 PICKLE_SUFFIXES = (".bin", ".pth", ".pt", ".ckpt")

@@ -15,9 +15,10 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.errors import DatasetError, TactoolError
+from tactool.files import atomic_path
+from tactool.latent.base import F32, Encoder
 from tactool.latent.cache import LatentCache, dataset_fingerprint
-from tactool.latent.encoders import F32, Encoder
-from tactool.latent.frames import episode_rows, frames_at, select_frames, tactile_keys
+from tactool.latent.selection import episode_rows, frames_at, select_frames, tactile_keys
 
 I64 = npt.NDArray[np.int64]
 META_KEY = b"tactool.latents"
@@ -155,16 +156,16 @@ def _lookup(ep: I64, fi: I64, src_ep: npt.NDArray[Any], src_fi: npt.NDArray[Any]
 def base_labels(root: Path, ep: I64, fi: I64, rows: list[dict[str, Any]] | None = None) -> dict[str, npt.NDArray[Any]]:
     """task (the episode's first task), phase (name) and gate of each row; '' / NaN where the dataset
     does not say."""
+    from tactool.core.phases import PHASE_NAMES
     from tactool.dataset.reader import info
     from tactool.dataset.schema import CONTACT_GATE
-    from tactool.phases import PHASE_NAMES
 
     rows = rows if rows is not None else episode_rows(root, sorted(set(ep.tolist())))
     task_of = {int(r["episode_index"]): str((r.get("tasks") or [""])[0]) for r in rows}
     out: dict[str, npt.NDArray[Any]] = {"task": np.asarray([task_of.get(int(e), "") for e in ep.tolist()])}
     phase = np.full(len(ep), "", dtype=object)
     try:
-        from tactool.dataset.phases import load
+        from tactool.dataset.phasefile import load
 
         cols, _, _ = load(root)
         at = _lookup(ep, fi, cols["episode_index"], cols["frame_index"])
@@ -268,10 +269,8 @@ def write_latents(table: LatentTable, path: Path | str) -> Path:
             "fingerprint": table.fingerprint, "size": table.size, "keys": table.keys,
             "labels": list(table.labels)}
     pt = pa.table(cols).replace_schema_metadata({META_KEY: json.dumps(meta)})
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    pq.write_table(pt, tmp)
-    tmp.replace(p)
+    with atomic_path(p) as tmp:
+        pq.write_table(pt, tmp)
     return p
 
 

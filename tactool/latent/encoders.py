@@ -1,116 +1,61 @@
-"""The encoder seam: a small Protocol, the helpers every encoder shares (frame checks, INTER_AREA resizing,
-batching, weight digests) and `make_encoder`, which maps a name and a local weights path to an encoder.
+"""The encoder registry: each encoder name mapped to the constructor of its class, and `make_encoder`,
+which builds the encoder of a name from a local weights path.
 
-Encoders map uint8 RGB frames (N, H, W, 3) to float32 spatial latents (N, C, h, w). Callers flatten them
-for t-SNE and the separability metrics; the world model keeps the spatial layout.
+The constructors import their encoder's module when called, so importing this module (as `tactool --help`
+does through the CLI) loads neither torch nor diffusers.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
-
-import numpy as np
-import numpy.typing as npt
+from typing import Any
 
 from tactool.errors import TactoolError
-
-U8 = npt.NDArray[np.uint8]
-F32 = npt.NDArray[np.float32]
-
-DEFAULT_SIZE = 224  # the paper's (and the authors' code's) tactile input side
-ENCODER_NAMES: tuple[str, ...] = ("wan", "diffusers-kl", "tactool", "pixels")
-NEEDS_WEIGHTS = {"wan": "a local AutoencoderKLWan folder or .safetensors file",
-                 "diffusers-kl": "a local AutoencoderKL folder or .safetensors file",
-                 "tactool": "a folder written by `tactool latent train-vae` (model.safetensors + config.json)"}
+from tactool.latent.base import DEFAULT_SIZE, Encoder
 
 
-@runtime_checkable
-class Encoder(Protocol):
-    """An image encoder. `key` is stable across runs and changes with the weights, config or input size,
-    so it can key a cache. `decode` is available where `can_decode` is True."""
+def _wan(weights: Path, size: int | None, device: str, batch: int | None) -> Encoder:
+    from tactool.latent.wan import WanEncoder
 
-    name: str
-    key: str
-    size: int
-    can_decode: bool
-
-    def encode(self, frames: U8) -> F32:
-        """(N, H, W, 3) uint8 RGB -> (N, C, h, w) float32; frames are resized to size x size first."""
-        ...
-
-    def decode(self, latents: F32) -> U8:
-        """(N, C, h, w) float32 -> (N, size, size, 3) uint8 RGB."""
-        ...
+    return WanEncoder(weights, size=size or DEFAULT_SIZE, device=device, batch=batch or 8)
 
 
-def check_frames(frames: Any) -> U8:
-    arr = np.asarray(frames)
-    if arr.ndim != 4 or arr.shape[-1] != 3 or arr.dtype != np.uint8:
-        raise ValueError(f"frames must be uint8 (N, H, W, 3) RGB, got {arr.dtype} {arr.shape}")
-    return arr
+def _kl(weights: Path, size: int | None, device: str, batch: int | None) -> Encoder:
+    from tactool.latent.kl import KLEncoder
+
+    return KLEncoder(weights, size=size or DEFAULT_SIZE, device=device, batch=batch or 8)
 
 
-def resize_frames(frames: U8, size: int) -> U8:
-    """Every frame to size x size with INTER_AREA (as the authors' code resizes tactile frames)."""
-    import cv2
+def _tactool(weights: Path, size: int | None, device: str, batch: int | None) -> Encoder:
+    from tactool.latent.tactile_vae import TactileVAEEncoder
 
-    if frames.shape[1:3] == (size, size):
-        return frames
-    out = np.empty((len(frames), size, size, 3), dtype=np.uint8)
-    for i, f in enumerate(frames):
-        out[i] = cv2.resize(f, (size, size), interpolation=cv2.INTER_AREA)
-    return out
+    # size None: the checkpoint's own input size
+    return TactileVAEEncoder(weights, size=size, device=device, batch=batch or 128)
 
 
-def batched(n: int, batch: int) -> Iterable[slice]:
-    for s in range(0, n, max(1, batch)):
-        yield slice(s, min(n, s + batch))
+def _pixels(size: int | None, batch: int | None, **options: Any) -> Encoder:
+    from tactool.latent.pixels import PixelEncoder
+
+    return PixelEncoder(size=size or DEFAULT_SIZE, batch=batch or 256, **options)
 
 
-def torch_encode(frames: Any, size: int, batch: int, device: str, fn: Callable[[Any], Any]) -> F32:
-    """Resize, scale to [-1, 1] as (B, 3, size, size), run `fn` per batch under inference_mode, stack.
-    An empty input gives (0, ...) from a one-frame probe, so callers always see the latent shape."""
-    import torch
+@dataclass(frozen=True)
+class WeightedEncoder:
+    """An encoder whose model is read from local weights."""
 
-    arr = resize_frames(check_frames(frames), size)
-    probe = arr if len(arr) else np.zeros((1, size, size, 3), np.uint8)
-    outs: list[F32] = []
-    with torch.inference_mode():
-        for sl in batched(len(probe), batch):
-            x = torch.from_numpy(np.ascontiguousarray(probe[sl])).to(device)
-            x = x.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)  # (B, 3, S, S) in [-1, 1]
-            outs.append(fn(x).float().cpu().numpy())
-    out = np.concatenate(outs).astype(np.float32, copy=False)
-    return out if len(arr) else out[:0]
+    weights: str  # what --weights must be, for the error messages
+    build: Callable[[Path, int | None, str, int | None], Encoder]  # (weights, size, device, batch)
 
 
-def torch_decode(latents: Any, size: int, batch: int, device: str, fn: Callable[[Any], Any]) -> U8:
-    """(N, C, h, w) -> `fn` per batch -> images in [-1, 1] (B, 3, S, S) -> uint8 (N, S, S, 3)."""
-    import torch
-
-    z = np.asarray(latents, dtype=np.float32)
-    if z.ndim != 4:
-        raise ValueError(f"latents must be (N, C, h, w), got {z.shape}")
-    outs: list[U8] = []
-    with torch.inference_mode():
-        for sl in batched(len(z), batch):
-            img = fn(torch.from_numpy(np.ascontiguousarray(z[sl])).to(device)).float().clamp(-1.0, 1.0)
-            outs.append(((img + 1.0) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy())
-    return np.concatenate(outs) if outs else np.zeros((0, size, size, 3), np.uint8)
-
-
-def files_digest(paths: Iterable[Path], extra: str = "") -> str:
-    """sha256 (16 hex digits) over the contents of weight/config files, so a changed file changes the key."""
-    h = hashlib.sha256(extra.encode())
-    for p in sorted(paths):
-        h.update(p.name.encode())
-        with p.open("rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()[:16]
+WEIGHTED: dict[str, WeightedEncoder] = {
+    "wan": WeightedEncoder("a local AutoencoderKLWan folder or .safetensors file", _wan),
+    "diffusers-kl": WeightedEncoder("a local AutoencoderKL folder or .safetensors file", _kl),
+    "tactool": WeightedEncoder("a folder written by `tactool latent train-vae` (model.safetensors + config.json)",
+                               _tactool),
+}
+ENCODER_NAMES: tuple[str, ...] = (*WEIGHTED, "pixels")
 
 
 def make_encoder(name: str, weights: Path | str | None = None, size: int | None = None, device: str = "cpu",
@@ -122,28 +67,17 @@ def make_encoder(name: str, weights: Path | str | None = None, size: int | None 
     if name not in ENCODER_NAMES:
         raise TactoolError(f"unknown encoder {name!r}; expected one of {', '.join(ENCODER_NAMES)}")
     if name == "pixels":
-        from tactool.latent.pixels import PixelEncoder
-
         if weights is not None:
             raise TactoolError("the pixels encoder takes no --weights")
         if set(options) - {"side"}:
             raise TactoolError(f"the pixels encoder takes only the option side, not {', '.join(sorted(options))}")
-        return PixelEncoder(size=size or DEFAULT_SIZE, batch=batch or 256, **options)
+        return _pixels(size, batch, **options)
     if options:
         raise TactoolError(f"encoder {name!r} takes no options {', '.join(sorted(options))}")
+    enc = WEIGHTED[name]
     if weights is None:
-        raise TactoolError(f"encoder {name!r} needs --weights: {NEEDS_WEIGHTS[name]}")
+        raise TactoolError(f"encoder {name!r} needs --weights: {enc.weights}")
     path = Path(weights).expanduser()
     if not path.exists():
-        raise TactoolError(f"{path}: --weights for encoder {name!r} does not exist ({NEEDS_WEIGHTS[name]})")
-    if name == "wan":
-        from tactool.latent.wan import WanEncoder
-
-        return WanEncoder(path, size=size or DEFAULT_SIZE, device=device, batch=batch or 8)
-    if name == "diffusers-kl":
-        from tactool.latent.kl import KLEncoder
-
-        return KLEncoder(path, size=size or DEFAULT_SIZE, device=device, batch=batch or 8)
-    from tactool.latent.tactile_vae import TactileVAEEncoder
-
-    return TactileVAEEncoder(path, size=size, device=device, batch=batch or 128)
+        raise TactoolError(f"{path}: --weights for encoder {name!r} does not exist ({enc.weights})")
+    return enc.build(path, size, device, batch)

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from tactool.errors import TactoolError
+from tactool.latent.base import F32, U8, torch_decode, torch_encode
 from tactool.latent.diffusers_io import load_autoencoder
-from tactool.latent.encoders import F32, U8, torch_decode, torch_encode
 
 
 def _convert(state: dict[str, Any], cfg: dict[str, Any]) -> dict[str, Any]:

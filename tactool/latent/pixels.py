@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tactool.latent.encoders import DEFAULT_SIZE, F32, U8, check_frames, resize_frames
+from tactool.latent.base import DEFAULT_SIZE, F32, U8, check_frames, resize_frames
 
 DEFAULT_SIDE = 32
 

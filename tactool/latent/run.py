@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.errors import DatasetError, TactoolError
+from tactool.files import atomic_path, finite, write_json
 from tactool.latent.tsne import TsneOptions, embed, is_categorical, plot_tsne, subsample
 
 Progress = Callable[[str, int, int], None]  # (stage, done, total)
@@ -122,9 +123,6 @@ def run_tsne(source: Path, out: Path, opts: TsneRun | None = None,
         "tsne": {"backend": backend, "perplexity": opts.tsne.perplexity, "seed": opts.tsne.seed,
                  "pca_dims": opts.tsne.pca_dims, "seconds": round(tsne_seconds, 2)},
     }
-    from tactool.dataset.writer import write_json
-    from tactool.stats.run import finite
-
     write_json(out / "separability.json", finite(report))
     if progress is not None:
         progress("separability", 1, 1)
@@ -160,16 +158,15 @@ def _write_embedding(path: Path, xy: npt.NDArray[np.float64], lab: npt.NDArray[A
                   "episode_index": pa.array(table.episode_index[idx], pa.int64()),
                   "frame_index": pa.array(table.frame_index[idx], pa.int64()),
                   "side": pa.array(table.side[idx].astype(str).tolist())})
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(t, tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        pq.write_table(t, tmp)
 
 
 def _thumbnails(root: Path, table: Any, idx: npt.NDArray[np.int64]) -> Callable[[int], Any]:
     """Point i of the embedding -> its tactile frame, decoded from the dataset (only for the few drawn)."""
     from tactool.dataset.frames import frame_at
     from tactool.dataset.reader import episodes_table
-    from tactool.latent.frames import tactile_keys
+    from tactool.latent.selection import tactile_keys
 
     rows = {int(r["episode_index"]): r for r in episodes_table(root)}
     keys = tactile_keys(root, list(dict.fromkeys(table.side.tolist())), table.keys or None)

@@ -27,9 +27,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.latent.base import DEFAULT_SIZE
 from tactool.latent.cache import LatentCache
 from tactool.latent.encode import LatentTable, encode_like, quantile_bins
-from tactool.latent.encoders import DEFAULT_SIZE
 from tactool.latent.pixels import DEFAULT_SIDE, PixelEncoder
 
 K = 5

@@ -16,7 +16,6 @@ Checkpoint: DIR/model.safetensors (weights; safetensors only, never pickle) and 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any, TypedDict
 import numpy as np
 
 from tactool.errors import TactoolError, one_line
-from tactool.latent.encoders import F32, U8, files_digest, torch_decode, torch_encode
+from tactool.latent.base import F32, U8, files_digest, resize_frames, torch_decode, torch_encode
 
 FORMAT = "tactool-vae"
 VERSION = 1
@@ -191,8 +190,7 @@ def training_frames(root: Path, size: int, sides: Sequence[str], max_frames: int
                     episodes: Sequence[int] | None = None) -> U8:
     """Tactile frames of the sides asked, resized to size x size: all, or about `max_frames` taken with an
     even stride over every episode (no frame of the cap is spent on one episode alone)."""
-    from tactool.latent.encoders import resize_frames
-    from tactool.latent.frames import episode_rows, iter_tactile, tactile_keys
+    from tactool.latent.selection import episode_rows, iter_tactile, tactile_keys
 
     tactile_keys(root, sides)
     total = sum(int(r["length"]) for r in episode_rows(root, episodes)) * len(sides)
@@ -317,9 +315,8 @@ def _latent_stats(model: Any, x_all: Any, batch: int = 256) -> tuple[list[float]
 def _save(out: Path, model: Any, cfg: CheckpointConfig) -> None:
     from safetensors.torch import save_file
 
-    out.mkdir(parents=True, exist_ok=True)
-    tmp_w, tmp_c = out / (WEIGHTS + ".tmp"), out / (CONFIG + ".tmp")
-    save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp_w))
-    tmp_c.write_text(json.dumps(cfg, indent=1) + "\n")
-    os.replace(tmp_w, out / WEIGHTS)
-    os.replace(tmp_c, out / CONFIG)
+    from tactool.files import atomic_path, write_text
+
+    with atomic_path(out / WEIGHTS) as tmp:
+        save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp))
+    write_text(out / CONFIG, json.dumps(cfg, indent=1) + "\n")

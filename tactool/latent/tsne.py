@@ -130,7 +130,7 @@ def plot_tsne(xy: F64, labels: Sequence[Any], out: Path, *, thumb: Callable[[int
     import matplotlib
     from matplotlib.offsetbox import AnnotationBbox, OffsetImage
 
-    from tactool.stats.figures import new_figure, save_figure, styled
+    from tactool.plotting import new_figure, save_figure, styled
 
     with styled():
         fig = new_figure(7.0, 6.0)

@@ -22,8 +22,8 @@ from typing import Any
 
 import torch
 
-from tactool.dataset.writer import write_json
 from tactool.errors import TactoolError
+from tactool.files import write_bytes, write_json
 from tactool.model.config import WamConfig
 from tactool.model.data import Normalizer
 from tactool.model.diffusion import EDMDenoiser
@@ -37,20 +37,11 @@ class RunError(TactoolError):
     """A run folder is missing, incomplete or does not fit what is asked of it."""
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def save_weights(path: Path, model: torch.nn.Module) -> None:
     from safetensors.torch import save
 
     state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
-    _write_atomic(path, save(state))
+    write_bytes(path, save(state))
 
 
 def save_run_meta(run: Path, config: dict[str, Any], schema: dict[str, Any], norm: Normalizer) -> None:

@@ -77,22 +77,6 @@ def check_schema(trained: dict[str, Any], got: dict[str, Any], root: Path | str,
         raise DatasetError(f"{root}: does not match the dataset {what} was trained on: " + "; ".join(diffs))
 
 
-def split_episodes(root: Path, split: str | None) -> list[int] | None:
-    """Episode indices of a split in info.json ("train": "0:40"), None for all episodes."""
-    from tactool.dataset.reader import info
-
-    if split is None:
-        return None
-    splits = info(root).get("splits") or {}
-    if split not in splits:
-        raise DatasetError(f"{root}: no split {split!r} in meta/info.json (splits: {', '.join(splits) or 'none'})")
-    out: list[int] = []
-    for part in str(splits[split]).split(","):
-        a, _, b = part.partition(":")
-        out.extend(range(int(a), int(b)) if b else [int(a)])
-    return out
-
-
 ROTATION_NAMES = ("ee_rx", "ee_ry", "ee_rz")  # a rotation vector among state / action names
 
 

@@ -48,7 +48,7 @@ def precond(sigma: Tensor, sigma_data: float) -> Precond:
                    c_noise=sigma.log() / 4, weight=(s2 + d2) / (sigma * sigma_data) ** 2)
 
 
-def _bcast(v: Tensor, like: Tensor) -> Tensor:
+def bcast(v: Tensor, like: Tensor) -> Tensor:
     return v.view(-1, *([1] * (like.ndim - 1))).to(like.dtype)
 
 
@@ -62,8 +62,8 @@ class EDMDenoiser(nn.Module):
 
     def forward(self, noisy: Targets, sigma: Tensor, ctx: Context) -> Targets:
         pc = precond(sigma, self.cfg.sigma_data)
-        out = self.net(noisy.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx)
-        return noisy.zip(out, lambda y, f: _bcast(pc.c_skip, y) * y + _bcast(pc.c_out, f) * f)
+        out = self.net(noisy.map(lambda t: bcast(pc.c_in, t) * t), pc.c_noise, ctx)
+        return noisy.zip(out, lambda y, f: bcast(pc.c_skip, y) * y + bcast(pc.c_out, f) * f)
 
 
 @dataclass
@@ -88,7 +88,7 @@ def denoise_loss(model: EDMDenoiser, y: Targets, ctx: Context, action_mask: Tens
     gen_dev = generator.device if generator is not None else dev
     if sigma is None:
         sigma = sample_sigma(cfg, b, generator, gen_dev).to(dev)
-    noisy = y.map(lambda t: t + _bcast(sigma, t) * torch.randn(t.shape, generator=generator,
+    noisy = y.map(lambda t: t + bcast(sigma, t) * torch.randn(t.shape, generator=generator,
                                                               device=gen_dev).to(dev, t.dtype))
     den = model(noisy, sigma, ctx)
     w = precond(sigma, cfg.sigma_data).weight

@@ -19,9 +19,10 @@ import numpy.typing as npt
 import torch
 from torch.utils.data import default_collate
 
+from tactool.dataset.meta import split_episodes
 from tactool.errors import DatasetError
 from tactool.model import checkpoint as ck
-from tactool.model.data import WamData, WamDataset, check_schema, load_data, rotation_start, split_episodes
+from tactool.model.data import WamData, WamDataset, check_schema, load_data, rotation_start
 from tactool.model.diffusion import EDMDenoiser
 from tactool.model.dit import Targets
 from tactool.model.sample import SampleOptions, StepCache, noise_like, sample
@@ -170,7 +171,7 @@ def action_errors(pred: F32, true: F32, mask: npt.NDArray[np.floating[Any]], nam
 
 def _phases(root: Path, ds: WamDataset, picks: Sequence[int]) -> npt.NDArray[np.int8] | None:
     """The contact phase (approach / contact / release, from the gate) of each evaluated frame."""
-    from tactool.dataset import phases as phases_io
+    from tactool.dataset import phasefile as phases_io
 
     try:
         ph, _, _ = phases_io.load(root)
@@ -184,7 +185,7 @@ def _phases(root: Path, ds: WamDataset, picks: Sequence[int]) -> npt.NDArray[np.
 
 def _by_phase(pred: F32, true: F32, mask: npt.NDArray[np.floating[Any]],
               phases: npt.NDArray[np.int8] | None) -> dict[str, float]:
-    from tactool.phases import PHASE_NAMES
+    from tactool.core.phases import PHASE_NAMES
 
     if phases is None:
         return {}

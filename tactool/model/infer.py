@@ -17,6 +17,7 @@ import numpy as np
 from torch.utils.data import default_collate
 
 from tactool.errors import TactoolError
+from tactool.files import atomic_path
 from tactool.model import checkpoint as ck
 from tactool.model.data import WamDataset
 from tactool.model.evaluate import action_errors, load_eval_data, make_cache, predict_batch
@@ -94,9 +95,8 @@ def infer_episode(run_path: Path | str, dataset: Path | str, episode: int, out: 
     table = pa.table(rows).replace_schema_metadata({META_KEY: json.dumps(meta).encode()})
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir / f".{PREDICTIONS}.tmp"
-    pq.write_table(table, tmp)
-    tmp.replace(out_dir / PREDICTIONS)
+    with atomic_path(out_dir / PREDICTIONS) as tmp:
+        pq.write_table(table, tmp)
     return {**meta, "out": str(out_dir / PREDICTIONS)}
 
 

@@ -3,7 +3,7 @@ control step and returns the action chunk (H x A, in the dataset's units) with t
 camera and tactile latents (decoded to images where the encoder can decode).
 
 The gate g_t is computed online from the previous and the current tactile frames with the same code as
-ingest (tactool.gate.GateState, the dataset's gate parameters and resolution), so the model sees at run
+ingest (tactool.core.gate.GateState, the dataset's gate parameters and resolution), so the model sees at run
 time what it was trained on. The policy keeps that tactile history itself; `reset()` starts an episode.
 """
 
@@ -46,12 +46,11 @@ class Prediction:
 
 def gate_state_for(schema: Mapping[str, Any]) -> Any:
     """A GateState with the gate parameters and resolution the training dataset was gated with."""
-    from tactool.gate import GateParams, GateState
+    from tactool.core.gate import GateParams, GateState
+    from tactool.dataset import meta
 
-    g = schema.get("gate") or {}
-    params = GateParams(**g.get("params", {}))
-    res = g.get("resolution", "raw")
-    return GateState(params, resize=None if res in (None, "raw") else int(res))
+    where = Path(str(schema.get("dataset", "run")))
+    return GateState(meta.gate_params(dict(schema), where) or GateParams(), resize=meta.gate_resize(dict(schema)))
 
 
 class TactilePolicy:

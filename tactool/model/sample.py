@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from tactool.model.diffusion import EDMDenoiser, _bcast, precond
+from tactool.model.diffusion import EDMDenoiser, bcast, precond
 from tactool.model.dit import Block, Context, ContextTokens, Targets, WamDiT
 
 SAMPLERS = ("euler", "heun")
@@ -158,8 +158,8 @@ def _denoise(model: EDMDenoiser, y: Targets, sigma: float, ctx: Context, cache: 
     dev = y.action.device
     sig = torch.full((b,), sigma, device=dev, dtype=torch.float32)
     pc = precond(sig, model.cfg.sigma_data)
-    f = cache.forward(model.net, y.map(lambda t: _bcast(pc.c_in, t) * t), pc.c_noise, ctx, pre)
-    return y.zip(f, lambda a, o: _bcast(pc.c_skip, a) * a + _bcast(pc.c_out, o) * o)
+    f = cache.forward(model.net, y.map(lambda t: bcast(pc.c_in, t) * t), pc.c_noise, ctx, pre)
+    return y.zip(f, lambda a, o: bcast(pc.c_skip, a) * a + bcast(pc.c_out, o) * o)
 
 
 def _slope(y: Targets, denoised: Targets, sigma: float) -> Targets:

@@ -22,10 +22,11 @@ from typing import Any
 import torch
 from torch.utils.data import default_collate
 
+from tactool.dataset.meta import split_episodes
 from tactool.errors import Interrupted, TactoolError
 from tactool.model import checkpoint as ck
 from tactool.model.config import WamConfig
-from tactool.model.data import WamData, WamDataset, check_schema, load_data, split_episodes
+from tactool.model.data import WamData, WamDataset, check_schema, load_data
 from tactool.model.diffusion import EDMDenoiser, denoise_loss
 from tactool.model.dit import Context, Targets
 

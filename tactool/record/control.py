@@ -18,7 +18,7 @@ import threading
 from collections.abc import Callable
 from typing import IO, Any
 
-from tactool.synth.stream import TOPIC_JOY, Record
+from tactool.messages.records import TOPIC_JOY, Record
 
 
 class Event(enum.Enum):

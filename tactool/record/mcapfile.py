@@ -19,20 +19,22 @@ from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
+from tactool.choices import Compression
+from tactool.messages import ros as rosmsg
+from tactool.messages.records import TOPIC_TASK, Record
 from tactool.record.drivers.base import StreamSpec
-from tactool.synth import rosmsg
-from tactool.synth.stream import TOPIC_TASK, Record
 
 PART = ".part"
 CHECK_METADATA = "tactool.check"  # the quick check after the episode, as JSON
-COMPRESSION = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD}
+COMPRESSION: dict[Compression, CompressionType] = {"none": CompressionType.NONE, "lz4": CompressionType.LZ4,
+                                                  "zstd": CompressionType.ZSTD}
 
 
 class EpisodeFile:
     """Writes records of the declared streams (plus /task) into `path` + '.part'."""
 
     def __init__(self, path: Path, streams: list[StreamSpec], chunk_bytes: int = 1 << 20, flush_s: float = 1.0,
-                 compression: str = "none") -> None:
+                 compression: Compression = "none") -> None:
         self.path = path
         self.part = path.with_name(path.name + PART)
         self.flush_s = flush_s

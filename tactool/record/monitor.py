@@ -2,7 +2,7 @@
 
 The live view works on the host's monotonic clock (when messages arrive); the check works on the recorded
 receive times, so it says the same when read back from the file. Contact is judged with the ingest's own
-frame difference (tactool.gate.frame_delta) between consecutive frames of each tactile stream: the episode
+frame difference (tactool.core.gate.frame_delta) between consecutive frames of each tactile stream: the episode
 touched something when delta reached the gate's midpoint m at least once.
 """
 
@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tactool.gate import GateParams, frame_delta
+from tactool.core.gate import GateParams, frame_delta
+from tactool.messages.records import Record
 from tactool.record.drivers.base import StreamSpec
-from tactool.synth.stream import Record
 
 MIN_STALL_S = 0.25  # a stream is stalled after max(MIN_STALL_S, STALL_PERIODS periods) without a message
 STALL_PERIODS = 5

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from tactool.synth.stream import TOPIC_GRIPPER, Record
+from tactool.messages.records import TOPIC_GRIPPER, Record
 
 MAX_HZ = 10.0
 

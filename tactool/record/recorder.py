@@ -19,14 +19,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Protocol, cast
 
+from tactool.choices import Compression
 from tactool.errors import TactoolError
+from tactool.messages.records import TOPIC_TASK, Record
 from tactool.record.control import Control, Event
 from tactool.record.drivers.base import IMAGE_TOPICS, DeviceError, Driver, StreamSpec
 from tactool.record.mcapfile import CHECK_METADATA, PART, EpisodeFile
 from tactool.record.monitor import Monitor
 from tactool.record.rig import Rig
 from tactool.sources.mcap import EPISODE_METADATA
-from tactool.synth.stream import TOPIC_TASK, Record
 
 LOG_FILE = "recording.jsonl"  # one line per episode: file, kept, task, operator, success, check
 DISCARDED = "discarded"  # discarded episodes go here as *.mcap.discarded (convert does not read them)
@@ -46,7 +47,7 @@ class RecordOptions:
     seconds: float | None = None  # each episode's length (with episodes) or its longest (interactive)
     chunk_bytes: int = 1 << 20
     flush_s: float = 1.0
-    compression: str = "none"
+    compression: Compression = "none"
     preview: str | None = None  # "spawn" (the Rerun viewer) or an .rrd path to save the preview to
 
 

@@ -18,9 +18,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.messages.records import TOPIC_JOY, TOPIC_TWIST, V_MAX, W_MAX, Record
 from tactool.record.drivers.base import ticks
 from tactool.record.drivers.robot import Robot
-from tactool.synth.stream import TOPIC_JOY, TOPIC_TWIST, V_MAX, W_MAX, Record
 
 SETTINGS = ("v_max", "w_max", "rate", "open_width", "close_width", "stale_s")  # the rig file's teleop: keys
 

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 from tactool.errors import DatasetError, TactoolError
 
 if TYPE_CHECKING:
-    from tactool.convert import ConvertOptions
+    from tactool.convert.options import ConvertOptions
 
 PLAN = "plan.json"
 PLAN_VERSION = 1
@@ -91,10 +91,7 @@ def blocks_of(n_logs: int, tasks: int) -> list[tuple[int, int]]:
 
 def settings_of(opts: ConvertOptions) -> dict[str, Any]:
     """The settings the episodes depend on (the ones a plain convert's --resume checks)."""
-    from tactool.convert import _job
-    from tactool.dataset.writer import writer_settings
-
-    return {**writer_settings(opts.writer, opts.sync, opts.action_mode), **_job(opts)}
+    return opts.settings().to_json()
 
 
 def make_plan(logs: list[Path], out: Path, tasks: int | None, opts: ConvertOptions) -> Plan:
@@ -123,7 +120,7 @@ def read_plan(workdir: Path) -> Plan:
 
 def save_plan(workdir: Path, plan: Plan) -> Plan:
     """Write the plan of a new work folder, or check that a rerun asks for what the folder holds."""
-    from tactool.dataset.writer import jsonable, write_json
+    from tactool.files import jsonable, write_json
 
     path = workdir / PLAN
     if path.exists():
@@ -161,7 +158,7 @@ def convert_rank(workdir: Path, plan: Plan, rank: int, opts: ConvertOptions, wor
                  cores: int | None = None) -> dict[str, Any]:
     """Convert rank's block of logs into its shard dataset and write its report; a done rank is left alone."""
     from tactool.convert import convert
-    from tactool.dataset.writer import write_json
+    from tactool.files import write_json
 
     report = report_path(workdir, rank)
     if report.is_file():
@@ -232,9 +229,10 @@ def _check_done(workdir: Path, plan: Plan) -> list[dict[str, Any]]:
 def aggregate(workdir: Path, out: Path | None = None, *, overwrite: bool = False,
               executor: str | None = None) -> AggregateResult:
     """Merge the shard datasets in rank order into `out` (default: the plan's), through a staging folder."""
-    from tactool.dataset import lerobot_compat, merge
+    from tactool.core.phases import PhaseParams
+    from tactool.dataset import assemble as merge
+    from tactool.dataset import lerobot_compat, meta
     from tactool.dataset.staging import Staging
-    from tactool.phases import PhaseParams
 
     lerobot_compat.quiet_encoders()  # the muxer's chatter while lerobot joins the videos
     t0 = time.perf_counter()
@@ -256,7 +254,7 @@ def aggregate(workdir: Path, out: Path | None = None, *, overwrite: bool = False
                 "rejected": rejected,
                 "cluster": {"plan": plan.id, "workdir": str(workdir.resolve()), "tasks": plan.tasks,
                             **({"executor": executor} if executor else {})}}
-    phases = PhaseParams(**first["gate"]["phases"])
+    phases = meta.phase_params(first, roots[0]) or PhaseParams()
     stage = Staging(out, {"cluster_plan": plan.id, "workdir": str(workdir.resolve())}, resume=True,
                     overwrite=overwrite)
     try:
@@ -286,7 +284,8 @@ def aggregated_from(out: Path, plan: Plan) -> tuple[int, int] | None:
 def _renumbered(roots: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
     """The shards' episode records and manifest sources with their indices in the aggregate, and the first
     shard's manifest; shards whose features differ from the first's are refused."""
-    from tactool.dataset import merge
+    from tactool.dataset import assemble as merge
+    from tactool.dataset import meta
     from tactool.dataset.schema import EPISODE_META, MANIFEST
 
     records: list[dict[str, Any]] = []
@@ -294,7 +293,7 @@ def _renumbered(roots: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str,
     first: dict[str, Any] = {}
     features: dict[str, Any] | None = None
     for root in roots:
-        info = merge.read_info(root)
+        info = meta.info(root)
         feats = merge.comparable(info["features"])
         if features is None:
             features = feats

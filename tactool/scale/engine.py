@@ -7,10 +7,14 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tactool.choices import Executor
 from tactool.errors import DatasetError, Interrupted, TactoolError
 from tactool.scale.cluster import (
     AggregateResult,
@@ -46,12 +50,15 @@ class SlurmOptions:
 
 @dataclass
 class ClusterRun:
-    executor: str
+    executor: Executor
     plan: Plan
     skipped: list[int]  # ranks done before this run
     converted: list[int] = field(default_factory=list)
     aggregate: AggregateResult | None = None
     jobs: dict[str, str] = field(default_factory=dict)  # slurm: job ids
+
+
+TasksProgress = Callable[[int, int], None]  # (tasks whose shard is done, tasks)
 
 
 def _completed(workdir: Path, step: str, rank: int) -> bool:
@@ -72,8 +79,10 @@ def _prepare(logs: list[Path], out: Path, workdir: Path, opts: ConvertOptions, t
 
 
 def run_local(logs: list[Path], out: Path, workdir: Path, opts: ConvertOptions, *, tasks: int | None = None,
-              workers_per_task: int = 1, concurrency: int | None = None, overwrite: bool = False) -> ClusterRun:
-    """All tasks on this machine (`concurrency` at once), then the aggregate."""
+              workers_per_task: int = 1, concurrency: int | None = None, overwrite: bool = False,
+              progress: TasksProgress | None = None) -> ClusterRun:
+    """All tasks on this machine (`concurrency` at once), then the aggregate. `progress` hears how many
+    tasks are done while they run."""
     from tactool.dataset.writer import available_cores
 
     plan, done = _prepare(logs, out, workdir, opts, tasks, overwrite)
@@ -88,7 +97,8 @@ def run_local(logs: list[Path], out: Path, workdir: Path, opts: ConvertOptions, 
     ex = LocalPipelineExecutor(pipeline=[step], tasks=plan.tasks, workers=at_once,
                                logging_dir=str(logging_dir(workdir, "convert")), start_method=_start_method())
     try:
-        ex.run()
+        with _watching(workdir, plan.tasks, progress):
+            ex.run()
     except (KeyboardInterrupt, Interrupted) as err:
         raise Interrupted(f"interrupted: the finished shards and episodes stay in {workdir}; run the same command "
                           "to finish") from err
@@ -100,6 +110,34 @@ def run_local(logs: list[Path], out: Path, workdir: Path, opts: ConvertOptions, 
     run = ClusterRun("local", plan, done, [r for r in range(plan.tasks) if r not in done])
     run.aggregate = aggregate(workdir, plan.out, overwrite=overwrite, executor="local")
     return run
+
+
+@contextmanager
+def _watching(workdir: Path, tasks: int, progress: TasksProgress | None, every_s: float = 0.5) -> Iterator[None]:
+    """Tell `progress` the tasks done so far, from a thread, while the executor's processes write the shard
+    reports (the executor itself reports nothing until every task has ended)."""
+    if progress is None:
+        yield
+        return
+
+    def done() -> int:
+        return sum(report_path(workdir, r).is_file() for r in range(tasks))
+
+    stop = threading.Event()
+
+    def poll() -> None:
+        while not stop.wait(every_s):
+            progress(done(), tasks)
+
+    progress(done(), tasks)
+    thread = threading.Thread(target=poll, name="tactool-tasks-done", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        progress(done(), tasks)
 
 
 def _start_method() -> str:

@@ -1,4 +1,4 @@
-"""tactool's folder format (schemas/folder-format.md): image files or videos plus CSV/parquet tables.
+"""tactool's folder format (tactool/schemas/folder-format.md): image files or videos plus CSV/parquet tables.
 
 Image frames are yielded as lazy `ImageFile` records: pass 1 of a conversion reads timestamps and sizes only,
 pass 2 calls `load()`. Video frames are decoded in order from one decoder per stream, so loading frames in

@@ -1,4 +1,4 @@
-"""The Dream-Tac authors' HDF5 episode layout (schemas/dreamtac-hdf5.md): one file is one episode on a grid.
+"""The Dream-Tac authors' HDF5 episode layout (tactool/schemas/dreamtac-hdf5.md): one file is one episode on a grid.
 
 Frames are yielded as the folder format's lazy `ImageFile` records, so pass 1 of a conversion reads the JPEG
 headers only and pass 2 decodes one JPEG per used frame; the robot state is yielded as `RobotSample`s (joints,
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.kinematics import matrix_from_rotvec
 from tactool.decode.image import decode_encoded, probe_size
 from tactool.decode.types import ImageMeta, JoySample, RobotSample, TwistSample
 from tactool.errors import SourceError
-from tactool.kinematics import matrix_from_rotvec
 from tactool.sources.base import Message, TopicInfo
 from tactool.sources.folder import ImageFile
 from tactool.sources.util import describe
@@ -54,7 +54,10 @@ def image_topic(cam: str, role: str | None) -> str:
 
 
 def pose_to_matrix(pose: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """(6,) xyz + rotation vector or (7,) xyz + quaternion xyzw -> 4x4 base->end-effector transform."""
+    """(6,) xyz + rotation vector or (7,) xyz + quaternion xyzw -> 4x4 base->end-effector transform.
+
+    Exact formulas rather than scipy's, as tactool.core.kinematics explains: the matrix goes on to
+    kinematics.rotation_from_matrix, which magnifies a difference in its last bits."""
     t = np.eye(4)
     t[:3, 3] = pose[:3]
     if pose.shape[0] == 6:
@@ -136,7 +139,7 @@ class Hdf5Source:
         obj = self._file.get(name)
         if obj is None:
             if required:
-                raise self._err(name, "missing (the layout needs it; see schemas/dreamtac-hdf5.md)")
+                raise self._err(name, "missing (the layout needs it; see tactool/schemas/dreamtac-hdf5.md)")
             return None
         if not isinstance(obj, h5py.Dataset):
             raise self._err(name, f"is a {type(obj).__name__}, expected a dataset")

@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tactool import phases as phases_mod
-from tactool.dataset import phases as phases_io
+from tactool.core import phases as phases_mod
+from tactool.core.roles import FEATURE_KEY, IMAGE_ROLES
+from tactool.dataset import phasefile as phases_io
 from tactool.dataset.reader import episode_meta, episodes_table, float_features, info, manifest, read_columns
 from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, STATE
-from tactool.roles import FEATURE_KEY, IMAGE_ROLES
 from tactool.stats.gatestats import gate_params, gate_span
 
 F64 = npt.NDArray[np.float64]
@@ -85,7 +85,7 @@ def _sync(metas: list[dict[str, Any]]) -> dict[str, Any]:
 
 def dataset_stats(root: Path, phase_params: phases_mod.PhaseParams | None = None,
                   thresholds: Thresholds = Thresholds()) -> dict[str, Any]:
-    """The dataset_stats.json document (schemas/dataset-stats.schema.json)."""
+    """The dataset_stats.json document (tactool/schemas/dataset-stats.schema.json)."""
     inf = info(root)
     fps = float(inf.get("fps", 30))
     feats = inf.get("features", {})

@@ -14,10 +14,11 @@ from typing import Any, TypedDict
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.gate import GateParams
+from tactool.dataset import meta
 from tactool.dataset.reader import episodes_table, manifest, read_columns
 from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO
 from tactool.errors import DatasetError
-from tactool.gate import GateParams
 
 F64 = npt.NDArray[np.float64]
 
@@ -57,14 +58,8 @@ def gate_span(g: npt.ArrayLike, params: GateParams) -> float:
 
 def gate_params(root: Path) -> tuple[GateParams, str]:
     """The parameters the dataset's gate column was computed with: its manifest's, else the paper's."""
-    man = manifest(root) or {}
-    p = (man.get("gate") or {}).get("params")
-    if not p:
-        return GateParams(), "paper defaults (the dataset records none)"
-    try:
-        return GateParams(**{k: float(v) for k, v in p.items()}), "manifest"
-    except TypeError as err:
-        raise DatasetError(f"{root}: manifest gate params {p} are not GateParams: {err}") from err
+    params = meta.gate_params(manifest(root), root)
+    return (params, "manifest") if params is not None else (GateParams(), "paper defaults (the dataset records none)")
 
 
 def load_episodes(root: Path, episodes: list[int] | None = None) -> list[EpisodeGate]:
@@ -117,7 +112,7 @@ def episode_row(ep: EpisodeGate, params: GateParams) -> dict[str, Any]:
 
 def gate_stats(eps: list[EpisodeGate], params: GateParams, sample: int | None = None, seed: int = 0,
                params_source: str = "manifest") -> dict[str, Any]:
-    """The gate_stats.json document (schemas/gate-stats.schema.json)."""
+    """The gate_stats.json document (tactool/schemas/gate-stats.schema.json)."""
     chosen = set(sample_episodes([e.episode_index for e in eps], sample, seed))
     used = [e for e in eps if e.episode_index in chosen]
     if not used:

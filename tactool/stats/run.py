@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -11,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from tactool.core.phases import PhaseParams
 from tactool.dataset.reader import episodes_table, info, is_dataset
-from tactool.dataset.writer import write_json
 from tactool.errors import TactoolError
-from tactool.phases import PhaseParams
+from tactool.files import finite, write_json
 from tactool.stats.datasetstats import Thresholds, dataset_stats
 from tactool.stats.gatestats import gate_params, gate_stats, load_episodes, sample_episodes
 
@@ -33,17 +32,6 @@ class StatsOptions:
     panels: int = 5  # episodes drawn one panel each in episode_panels
     thumbnails: int = 8  # episodes with camera/tactile thumbnails at contact onset
     report: bool = True
-
-
-def finite(x: Any) -> Any:
-    """NaN/inf -> None, recursively: JSON has no NaN."""
-    if isinstance(x, dict):
-        return {k: finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [finite(v) for v in x]
-    if isinstance(x, float | np.floating) and not math.isfinite(float(x)):
-        return None
-    return x
 
 
 def _thumbnails(root: Path, stats: dict[str, Any], n: int) -> list[dict[str, Any]]:

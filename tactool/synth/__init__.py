@@ -15,7 +15,7 @@ Topics (`compressed=False` / `True`; sizes at scale 1):
     /spacenav/joy                                sensor_msgs/Joy 6 axes + 2 buttons (0 close, 1 open), on change
     /task                                        std_msgs/String: the language instruction, once at the start
 
-The folder format (schemas/folder-format.md) holds the same content: PNG frames (JPEG cameras when
+The folder format (tactool/schemas/folder-format.md) holds the same content: PNG frames (JPEG cameras when
 `compressed`) in third_person/, wrist/, tactile_left/, tactile_right/ with timestamps.csv (log and header
 times), robot_state.parquet, spacemouse.csv (the Joy messages) and episode.json {"task": ..., "success": true}.
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
-TASKS: tuple[str, ...] = (
-    "peel-cucumber", "cut-banana", "insert-usb", "play-mahjong", "pick-baguette", "clean-whiteboard",
-)
-FORMATS: tuple[str, ...] = ("rosbag1", "rosbag2-sqlite3", "rosbag2-mcap", "mcap", "folder")
+from tactool.choices import LogFormat, SynthTask, values
+
+TASKS: tuple[str, ...] = values(SynthTask)
+FORMATS: tuple[str, ...] = values(LogFormat)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from tactool.kinematics import panda_fk
+from tactool.core.kinematics import panda_fk
 from tactool.synth.trajectory import Script
 
 U8 = npt.NDArray[np.uint8]

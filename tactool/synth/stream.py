@@ -9,88 +9,46 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
-from tactool.kinematics import HAND_D, panda_fk
+from tactool.core.kinematics import panda_fk
+from tactool.messages.records import (
+    ARM_JOINTS,
+    COMPRESSED_SUFFIX,
+    FINGER_JOINTS,
+    JPEG_FORMAT,
+    JPEG_QUALITY,
+    SPACENAV_DEADBAND,
+    SPACENAV_FULL_SCALE,
+    SPACENAV_HZ,
+    TOPIC_FRANKA,
+    TOPIC_GRIPPER,
+    TOPIC_JOINTS,
+    TOPIC_JOY,
+    TOPIC_TAC_L,
+    TOPIC_TAC_R,
+    TOPIC_TASK,
+    TOPIC_THIRD,
+    TOPIC_TWIST,
+    TOPIC_WRIST,
+    V_MAX,
+    W_MAX,
+    FrankaSample,
+    Joints,
+    Record,
+)
 from tactool.synth import tactile, timing
 from tactool.synth.scene import SceneRenderer
 from tactool.synth.trajectory import Script
 
 F64 = npt.NDArray[np.float64]
 
-TOPIC_THIRD = "/camera_third/color/image_raw"
-TOPIC_WRIST = "/camera_wrist/color/image_raw"
-TOPIC_TAC_L = "/xense/left/rectify"
-TOPIC_TAC_R = "/xense/right/rectify"
-TOPIC_FRANKA = "/franka_state_controller/franka_states"
-TOPIC_JOINTS = "/franka_state_controller/joint_states"
-TOPIC_GRIPPER = "/franka_gripper/joint_states"
-TOPIC_TWIST = "/spacenav/twist"
-TOPIC_JOY = "/spacenav/joy"
-TOPIC_TASK = "/task"
-COMPRESSED_SUFFIX = "/compressed"
-JPEG_FORMAT = "rgb8; jpeg compressed bgr8"  # what realsense2_camera / image_transport write
-JPEG_QUALITY = 90
-
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
-SPACENAV_HZ = 62.5  # the puck's event rate while it is moved
-SPACENAV_FULL_SCALE = 350.0  # axis resolution: raw counts at full deflection
-SPACENAV_DEADBAND = 0.03
-V_MAX, W_MAX = 0.15, 0.6  # teleop scaling: full deflection commands this ee speed [m/s, rad/s]
-
-
-@dataclass(frozen=True)
-class Record:
-    """One message. `kind` says what `data` holds:
-    image: (H, W, 3) uint8 in `encoding` order; jpeg: bytes; franka: FrankaSample; joints: Joints;
-    twist: (6,) axes; joy: ((6,) axes, (2,) buttons); task: str."""
-
-    topic: str
-    kind: str
-    log_ns: int
-    header_ns: int
-    seq: int
-    frame_id: str
-    data: Any
-    encoding: str = ""
-
-
-@dataclass(frozen=True)
-class FrankaSample:
-    q: F64
-    dq: F64
-    o_t_ee: F64  # (16,) column-major, as libfranka
-    o_dp_ee: F64  # (6,) ee twist in the base frame
-    tau_j: F64
-    o_f_ext: F64  # (6,) external wrench estimate
-    m_load: float
-    time_s: float  # robot time
-
-
-@dataclass(frozen=True)
-class Joints:
-    names: tuple[str, ...]
-    position: F64
-    velocity: F64
-    effort: F64
-
-
 def _rng(script: Script, stream: int) -> np.random.Generator:
     return np.random.default_rng([script.rng_seed, stream])
-
-
-# Static hand geometry published in FrankaState (column-major 4x4): flange -> hand TCP.
-_F_T_EE = np.eye(4)
-_F_T_EE[:3, :3] = np.array([[np.cos(-np.pi / 4), -np.sin(-np.pi / 4), 0.0],
-                            [np.sin(-np.pi / 4), np.cos(-np.pi / 4), 0.0], [0.0, 0.0, 1.0]])
-_F_T_EE[2, 3] = HAND_D
-F_T_EE = _F_T_EE.flatten(order="F")
 
 
 def records(script: Script, scale: float, compressed: bool, drop_rate: float) -> Iterator[Record]:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from tactool.kinematics import Q_HOME, matrix_from_rotvec, panda_fk, rotvec_from_matrix
+from tactool.core.kinematics import Q_HOME, matrix_from_rotvec, panda_fk
 from tactool.synth.config import TASK_SPECS, SynthConfig, TaskSpec
 
 F64 = npt.NDArray[np.float64]
@@ -65,6 +65,25 @@ def _smooth(u: F64) -> F64:
     return u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
 
 
+def _rotvec(r: F64) -> F64:
+    """Axis-angle vector of a 3x3 rotation (angle in [0, pi]). Not scipy's: the damped IK's joint trajectory,
+    and so every synthetic log, moves by ~1e-10 rad with any other rounding of this formula."""
+    cos = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    angle = float(np.arccos(cos))
+    if angle < 1e-9:
+        return np.zeros(3)
+    if np.pi - angle < 1e-6:
+        # Near pi the skew part vanishes: take the axis from the diagonal.
+        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
+        i = int(np.argmax(axis))
+        for j in range(3):
+            if j != i and r[i, j] + r[j, i] < 0:
+                axis[j] = -axis[j]
+        return axis / np.linalg.norm(axis) * angle
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (2.0 * np.sin(angle))
+    return w * angle
+
+
 def _jacobian(q: F64) -> F64:
     """6x7 numerical Jacobian of (position, rotation vector) of the hand TCP."""
     t0 = panda_fk(q)
@@ -75,7 +94,7 @@ def _jacobian(q: F64) -> F64:
         dq[i] += h
         t1 = panda_fk(dq)
         jac[:3, i] = (t1[:3, 3] - t0[:3, 3]) / h
-        jac[3:, i] = rotvec_from_matrix(t1[:3, :3] @ t0[:3, :3].T) / h
+        jac[3:, i] = _rotvec(t1[:3, :3] @ t0[:3, :3].T) / h
     return jac
 
 
@@ -84,7 +103,7 @@ def _ik(seed: F64, target: F64, iters: int = 40) -> F64:
     q = seed.copy()
     for _ in range(iters):
         t = panda_fk(q)
-        err = np.concatenate([target[:3, 3] - t[:3, 3], rotvec_from_matrix(target[:3, :3] @ t[:3, :3].T)])
+        err = np.concatenate([target[:3, 3] - t[:3, 3], _rotvec(target[:3, :3] @ t[:3, :3].T)])
         if np.linalg.norm(err) < 1e-6:
             break
         jac = _jacobian(q)
@@ -134,12 +153,6 @@ class Script:
         if arr.ndim == 1:
             return np.interp(ts, self.t, arr)
         return np.stack([np.interp(ts, self.t, arr[:, i]) for i in range(arr.shape[1])], axis=-1)
-
-    def phase_index(self, t_s: float) -> int:
-        for i, p in enumerate(self.phases):
-            if t_s < p.end_s:
-                return i
-        return len(self.phases) - 1
 
 
 def build_script(cfg: SynthConfig, episode: int) -> Script:

@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from tactool.synth import rosmsg
-from tactool.synth.stream import (
+from tactool.messages import ros as rosmsg
+from tactool.messages.records import (
     TOPIC_FRANKA,
     TOPIC_GRIPPER,
     TOPIC_JOY,
@@ -201,7 +201,7 @@ def write_folder(path: Path, recs: Iterable[Record], compressed: bool) -> None:
 
 def _robot_row(rec: Record) -> dict[str, Any]:
     f = rec.data
-    row: dict[str, Any] = {"timestamp_ns": rec.log_ns}  # the columns of schemas/folder-format.md only
+    row: dict[str, Any] = {"timestamp_ns": rec.log_ns}  # the columns of tactool/schemas/folder-format.md only
     row.update({f"q_{i + 1}": float(v) for i, v in enumerate(f.q)})
     row.update({f"dq_{i + 1}": float(v) for i, v in enumerate(f.dq)})
     ee = f.o_t_ee.reshape(4, 4, order="F")  # back to the row-major matrix the folder format stores

@@ -177,7 +177,7 @@ def entity_name(key: str) -> str:
 
 def from_dataset(root: Path, episode_index: int, diffs: bool = True,
                  on_frame: Callable[[], None] | None = None) -> EpisodeView:
-    from tactool.dataset import phases as phases_io
+    from tactool.dataset import phasefile as phases_io
     from tactool.dataset.frames import episode_frames, storage
     from tactool.dataset.reader import episode_meta_of, episodes_table, float_features, info, read_columns
     from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO
@@ -235,40 +235,34 @@ def from_log(path: Path, mapping_file: Path | None = None, diffs: bool = True,
              on_frame: Callable[[], None] | None = None) -> EpisodeView:
     """A raw log through the same sources, decoders, sync and gate as `convert`; frames JPEG-encoded."""
     from tactool import mapping as mapping_mod
-    from tactool.convert import DEFAULT_TASK, log_task
-    from tactool.episode import SPACEMOUSE_NAMES, STATE_NAMES
-    from tactool.gate import GateState
-    from tactool.ingest import build_episode, iter_frames
-    from tactool.phases import PhaseParams, segment
-    from tactool.roles import FEATURE_KEY, TACTILE_ROLES
-    from tactool.sources import open_log
-    from tactool.sync import SyncSettings
+    from tactool.core.episode import SPACEMOUSE_NAMES, STATE_NAMES
+    from tactool.core.gate import GateStage
+    from tactool.core.phases import PhaseParams, segment
+    from tactool.core.roles import FEATURE_KEY, TACTILE_ROLES
+    from tactool.logjob import open_job
 
     mfile = mapping_mod.load_mapping_file(mapping_file) if mapping_file else None
-    with open_log(path) as src:
-        mp = mapping_mod.resolve(src.topics(), path, mfile)
-        task = mp.task or log_task(src) or DEFAULT_TASK
-        ep = build_episode(src, mp.to_dict(), task, SyncSettings())
+    with open_job(path, mapping_file=mfile) as job:
+        ep, task = job.episode, job.episode.task
         view = EpisodeView(title=f"{path.name}", length=ep.length, fps=30.0, task=task)
         blobs: dict[str, list[bytes]] = {r: [] for r in ep.images}
         diff_blobs: dict[str, list[bytes]] = {r: [] for r in ep.images if r in TACTILE_ROLES}
         prev: dict[str, U8] = {}
-        gs = GateState()
         rho = np.zeros(ep.length)
-        for k, fr in enumerate(iter_frames(src, ep)):
-            for role, img in fr.items():
+        for k, gf in enumerate(GateStage()(job.frames())):
+            for role, img in gf.images.items():
                 blobs[role].append(encode(img))
                 if diffs and role in diff_blobs:
                     diff_blobs[role].append(diff_jpeg(img, prev.get(role)))
                     prev[role] = img
-            rho[k] = gs.step(fr.get("tactile_left"), fr.get("tactile_right"))[2]
+            rho[k] = gf.rho
             if on_frame is not None:
                 on_frame()
     for role, b in blobs.items():
         view.images[entity_name(FEATURE_KEY[role])] = EncodedFrames(b, "image/jpeg")
     view.diffs = {entity_name(FEATURE_KEY[r]) + "_diff": EncodedFrames(b, "image/jpeg")
                   for r, b in diff_blobs.items() if b}
-    from tactool.gate import gate
+    from tactool.core.gate import gate
 
     view.series["observation.state"] = Series(ep.state.astype(np.float64), list(STATE_NAMES))
     view.series["action"] = Series(ep.action.astype(np.float64), list(ep.action_names))
@@ -282,7 +276,7 @@ def from_log(path: Path, mapping_file: Path | None = None, diffs: bool = True,
         view.gate = gate(rho)
         view.phase = segment(view.gate, PhaseParams())
     view.meta_text = "```json\n" + json.dumps({"source": str(path), "format": ep.source_format, "task": task,
-                                                "length": ep.length, "mapping": mp.to_dict(),
+                                                "length": ep.length, "mapping": job.mapping,
                                                 "streams": {r: {"topic": p.topic, **{k: v for k, v in p.quality.items()
                                                                                      if k != "gaps"}}
                                                             for r, p in ep.images.items()},

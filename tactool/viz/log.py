@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from tactool.phases import PHASE_NAMES
+from tactool.core.phases import PHASE_NAMES
 from tactool.viz.content import EncodedFrames, EpisodeView, VideoAsset
 
 PLOTS = {"observation.state": "plots/state", "action": "plots/action", "teleop.spacemouse": "plots/spacemouse",

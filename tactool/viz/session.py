@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any, Literal
 
+from tactool.files import atomic_path
 from tactool.viz.content import EpisodeView
 from tactool.viz.log import blueprint, log_episode
 
@@ -40,16 +41,14 @@ def save(views: list[EpisodeView], paths: list[Path]) -> list[Path]:
     """Write each view to its .rrd (through a temporary name, so a failure leaves no partial file)."""
     out = []
     for i, (view, path) in enumerate(zip(views, paths, strict=True)):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.partial")
-        rec = _recording(view, i)
-        rec.save(tmp, default_blueprint=blueprint(view))
-        try:
-            log_episode(rec, view)
-            rec.flush()
-        finally:
-            rec.disconnect()
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            rec = _recording(view, i)
+            rec.save(tmp, default_blueprint=blueprint(view))
+            try:
+                log_episode(rec, view)
+                rec.flush()
+            finally:
+                rec.disconnect()
         out.append(path)
     return out
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from tactool.errors import TactoolError
-from tactool.synth.stream import Record
+from tactool.messages.records import Record
 
 Emit = Callable[[Record], None]
 

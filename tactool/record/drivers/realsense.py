@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from tactool.messages.records import Record
+from tactool.messages.ros import IMAGE
 from tactool.record.drivers.base import (
     FRAME_IDS,
     IMAGE_TOPICS,
@@ -35,8 +37,6 @@ from tactool.record.drivers.base import (
     StreamSpec,
     import_or_fail,
 )
-from tactool.synth.rosmsg import IMAGE
-from tactool.synth.stream import Record
 
 EXTRA = "realsense"
 ROLES = ("third_person", "wrist")

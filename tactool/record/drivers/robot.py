@@ -26,9 +26,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail, ticks
-from tactool.synth.rosmsg import FRANKA, JOINT_STATE
-from tactool.synth.stream import (
+from tactool.messages.records import (
     ARM_JOINTS,
     FINGER_JOINTS,
     TOPIC_FRANKA,
@@ -38,6 +36,8 @@ from tactool.synth.stream import (
     Joints,
     Record,
 )
+from tactool.messages.ros import FRANKA, JOINT_STATE
+from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail, ticks
 
 F64 = npt.NDArray[np.float64]
 # The bridge is on the robot's network: never through a proxy from the environment (http_proxy).

@@ -17,10 +17,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from tactool.record.drivers.base import Clock, Emit, StreamSpec
-from tactool.synth import SynthConfig
-from tactool.synth.rosmsg import topic_types
-from tactool.synth.stream import (
+from tactool.messages.records import (
     SPACENAV_HZ,
     TOPIC_FRANKA,
     TOPIC_GRIPPER,
@@ -32,8 +29,11 @@ from tactool.synth.stream import (
     TOPIC_TWIST,
     TOPIC_WRIST,
     Record,
-    device_streams,
 )
+from tactool.messages.ros import topic_types
+from tactool.record.drivers.base import Clock, Emit, StreamSpec
+from tactool.synth import SynthConfig
+from tactool.synth.stream import device_streams
 from tactool.synth.trajectory import build_script
 
 SIM_ROLES = ("third_person", "wrist", "tactile_left", "tactile_right", "robot", "spacemouse")

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
+from tactool.messages.records import SPACENAV_HZ, TOPIC_JOY, TOPIC_TWIST, Record
+from tactool.messages.ros import JOY, TWIST
 from tactool.record.drivers.base import Clock, DeviceError, DeviceSpec, Emit, StreamSpec, import_or_fail, ticks
-from tactool.synth.rosmsg import JOY, TWIST
-from tactool.synth.stream import SPACENAV_HZ, TOPIC_JOY, TOPIC_TWIST, Record
 
 EXTRA = "spacemouse"
 HIDAPI = "the system library hidapi (apt install libhidapi-hidraw0; brew install hidapi)"

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from tactool.messages.records import Record
+from tactool.messages.ros import IMAGE
 from tactool.record.drivers.base import (
     FRAME_IDS,
     IMAGE_TOPICS,
@@ -37,8 +39,6 @@ from tactool.record.drivers.base import (
     import_or_fail,
     ticks,
 )
-from tactool.synth.rosmsg import IMAGE
-from tactool.synth.stream import Record
 
 EXTRA = "xense"
 ROLES = ("tactile_left", "tactile_right")

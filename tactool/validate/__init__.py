@@ -1,0 +1,83 @@
+"""`tactool validate DATASET`: check a LeRobot v3.0 dataset against lerobot's loader and tactool's contract
+(DESIGN section 3, tactool/schemas/), collecting every problem rather than stopping at the first.
+
+Each check is one function over a view of the dataset read once (context.py); the LeRobot checks
+(lerobot_checks.py) apply to any dataset, tactool's (tactool_checks.py) to what tactool wrote. A check that does
+not apply (a dataset tactool did not write, lossy tactile video for the gate recomputation) is listed as
+skipped with the reason, never as passed.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from tactool.dataset.reader import is_dataset
+from tactool.dataset.schema import CONTACT_GATE
+from tactool.errors import DatasetError, one_line
+from tactool.validate import lerobot_checks, tactool_checks
+from tactool.validate.context import (
+    CHECKS,
+    GATE_ONLY,
+    NOT_TACTOOL,
+    Ctx,
+    Problem,
+    Progress,
+    Report,
+    Skipped,
+    read,
+)
+from tactool.validate.tactool_checks import recompute_blocker
+
+__all__ = ["CHECKS", "NOT_TACTOOL", "Problem", "Report", "Skipped", "validate"]
+TACTOOL_ONLY = ("profile", "phases", "manifest", "episode_meta")
+_RUN = {**lerobot_checks.CHECKS, **tactool_checks.CHECKS}
+
+
+def validate(root: Path, *, episodes: list[int] | None = None, gate: bool = True, videos: bool = True,
+             progress: Progress | None = None) -> Report:
+    """Run every check on the dataset at `root` (on `episodes` only, when given) and report what was found.
+    Raises DatasetError only when `root` is no LeRobot dataset at all or `episodes` names unknown ones."""
+    started = time.perf_counter()
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such dataset folder")
+    if not is_dataset(root):
+        raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    report = Report(root)
+    ctx = Ctx(root, report, progress)
+    if read(ctx):
+        if episodes is not None:
+            unknown = sorted(set(episodes) - set(ctx.meta_rows))
+            if unknown:
+                raise DatasetError(f"{root}: no episode {', '.join(map(str, unknown))} "
+                                   f"(the dataset has {len(ctx.meta_rows)}: 0..{len(ctx.meta_rows) - 1})")
+            ctx.selected = sorted(set(episodes))
+        report.tactool, report.episodes = ctx.is_tactool, ctx.selected
+        report.frames = int(sum(len(ctx.rows.get(e, ())) for e in ctx.selected))
+        for name in CHECKS:
+            ctx.check = name
+            reason = _not_applicable(ctx, name, gate=gate, videos=videos)
+            if reason is not None:
+                ctx.skip(reason)
+                continue
+            try:
+                _RUN[name](ctx)
+            except Exception as err:  # untrusted input can trip any reader: report it, run the other checks
+                ctx.add("error", f"could not finish the check: {type(err).__name__}: {one_line(str(err))}")
+            report.checked.append(name)
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _not_applicable(ctx: Ctx, name: str, *, gate: bool, videos: bool) -> str | None:
+    if name in TACTOOL_ONLY and not ctx.is_tactool:
+        return NOT_TACTOOL
+    if name == "episode_meta" and ctx.origin_gate:
+        return f"{GATE_ONLY}: no per-episode metadata"
+    if name in ("videos", "images"):
+        kind = name[:-1]  # "video" / "image"
+        return "disabled (--no-videos)" if not videos else None if ctx.keys(kind) else f"no {kind} features"
+    if name in ("gate", "gate.recompute", "phases") and CONTACT_GATE not in ctx.features:
+        return f"no {CONTACT_GATE} feature"
+    return recompute_blocker(ctx, gate) if name == "gate.recompute" else None
