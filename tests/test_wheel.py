@@ -66,7 +66,7 @@ def test_wheel_converts_with_a_mapping_and_validates(site: Path, tmp_path: Path)
     assert p.returncode == 0, p.stderr
     p = _tactool(site, tmp_path, "convert", str(log), "--out", "ds", "--mapping", "rig.yaml", "--json", "-q")
     assert p.returncode == 0, p.stderr
-    assert len(json.loads(p.stdout)["episodes"]) == 1
+    assert json.loads(p.stdout)["episodes"] == 1
     p = _tactool(site, tmp_path, "validate", "ds", "--json", "--no-videos")
     assert p.returncode == 0, p.stdout + p.stderr
     report = json.loads(p.stdout)

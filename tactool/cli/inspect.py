@@ -46,11 +46,12 @@ def inspect(
         import yaml
 
         from tactool import mapping as mapping_mod
+        from tactool.files import write_text  # numpy: not for `tactool --help`
         from tactool.sources import open_log
 
         with open_log(path) as src:
             starter = mapping_mod.suggest(src.topics(), path)
-        suggest_mapping.write_text(yaml.safe_dump(starter, sort_keys=False))
+        write_text(suggest_mapping, yaml.safe_dump(starter, sort_keys=False))
         report["suggested_mapping_file"] = str(suggest_mapping)
     print_json(report) if as_json else _show_log(report)
 

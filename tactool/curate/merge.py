@@ -54,14 +54,21 @@ def check_mergeable(srcs: list[Source]) -> None:
             if fa[key] != fb[key]:
                 diff = [f"{p} {fb[key][p]!r} vs {fa[key][p]!r}" for p in fa[key] if fa[key][p] != fb[key][p]]
                 raise DatasetError(f"{b.root}: feature {key!r} differs from {a.root}'s ({'; '.join(diff)})")
-        for what, get in (("gate parameters", lambda m: (m.get("gate") or {}).get("params")),
-                          ("gate source", lambda m: (m.get("gate") or {}).get("computed_from")),
-                          ("contact phase thresholds", lambda m: (m.get("gate") or {}).get("phases")),
-                          ("action mode", lambda m: (m.get("action") or {}).get("mode"))):
-            va, vb = get(a.manifest), get(b.manifest)
+        ra, rb = recorded(a.manifest), recorded(b.manifest)
+        for what, key in (("gate parameters", "gate"), ("gate source", "computed_from"),
+                          ("contact phase thresholds", "phases"), ("action mode", "action_mode")):
+            va, vb = ra[key], rb[key]
             if va is not None and vb is not None and va != vb:
                 raise DatasetError(f"{b.root}: {what} {vb!r} differ from {a.root}'s {va!r}; the merged columns "
                                    "would mean two things (`tactool gate` one of them with the other's settings)")
+
+
+def recorded(man: dict[str, Any]) -> dict[str, Any]:
+    """What a manifest records of how its gate and actions were made (tactool.dataset.settings' reading)."""
+    from tactool.dataset.meta import gate_section
+    from tactool.dataset.settings import from_manifest
+
+    return {**from_manifest(man), "computed_from": gate_section(man).get("computed_from")}
 
 
 def merge_datasets(inputs: list[Path], out: Path, *, overwrite: bool = False,

@@ -427,12 +427,11 @@ def _write_stats(src: Source, dst: Path, ep_stats: dict[int, dict[str, dict[str,
 def write_folded_stats(dst: Path, ep_stats: dict[int, dict[str, dict[str, Any]]], old: dict[str, Any]) -> None:
     """meta/stats.json as lerobot's recorder folds it, aggregate_stats([running, episode]) episode by episode,
     over every episode's stats; a key no episode has stats for keeps its `old` entry."""
-    from lerobot.datasets.compute_stats import aggregate_stats
     from lerobot.datasets.io_utils import write_stats
 
-    agg: dict[str, Any] = {}
-    for e in sorted(ep_stats):
-        agg = ep_stats[e] if not agg else aggregate_stats([agg, ep_stats[e]])
+    from tactool.dataset import statsfold
+
+    agg = statsfold.fold(ep_stats[e] for e in sorted(ep_stats)) or {}
     write_stats({**{k: agg.get(k, v) for k, v in old.items()}, **agg}, dst)
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from tactool.core.phases import PhaseParams, compute
-from tactool.dataset import meta
+from tactool.dataset import meta, statsfold
 from tactool.dataset import phasefile as phases_io
 from tactool.dataset.layout import EPISODE_META, INDEX_COLUMNS, MANIFEST, PHASES, TACTOOL_META
 from tactool.dataset.schema import CONTACT_GATE
@@ -93,15 +93,15 @@ def _fold_stats(root: Path, parts: list[Path]) -> None:
     episode by episode: a shard's stats are its episode's, and an appended-to dataset's are the fold of its
     episodes so far, so a dataset grown by --append gets the stats of one run bit for bit. (aggregate_datasets
     combines all parts at once, which differs in the last bits.)"""
-    from lerobot.datasets.compute_stats import aggregate_stats
-    from lerobot.datasets.io_utils import load_stats, write_stats
+    from lerobot.datasets.io_utils import write_stats
 
-    agg: dict[str, Any] | None = None
-    for part in parts:
-        stats = load_stats(part)
+    def stats_of(part: Path) -> dict[str, Any]:
+        stats = meta.stats(part)
         if stats is None:
             raise DatasetError(f"{part}: no meta/stats.json")
-        agg = stats if agg is None else aggregate_stats([agg, stats])
+        return stats
+
+    agg = statsfold.fold(stats_of(p) for p in parts)
     if agg is not None:
         write_stats(_index_stats(root, agg), root)
 

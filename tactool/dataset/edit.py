@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tactool.dataset import meta
+from tactool.dataset import meta, statsfold
 from tactool.dataset.layout import DATA_DIR, EPISODES_DIR, INFO, STATS, decode_split
 from tactool.dataset.layout import INDEX_COLUMNS as DEFAULT_KEYS  # lerobot's own: never replaced
 from tactool.dataset.publish import building, check_target, copy_tree
@@ -371,7 +371,6 @@ def _stats_position(names: list[str]) -> int:
 
 
 def _merged_stats(path: Path, cols: list[_Col], stats: dict[str, dict[int, dict[str, npt.NDArray[Any]]]]) -> Any:
-    from lerobot.datasets.compute_stats import aggregate_stats
     from lerobot.datasets.utils import serialize_dict
 
     old = meta.read_json(path)
@@ -379,11 +378,9 @@ def _merged_stats(path: Path, cols: list[_Col], stats: dict[str, dict[int, dict[
         raise DatasetError(f"{path}: not a JSON object")
     out = dict(old)
     for c in cols:
-        agg: dict[str, Any] | None = None
-        for e in sorted(stats[c.key]):  # convert's fold (merge.py): aggregate_stats([running, episode]) per
-            # episode, on the float64 values its stats.json files hold
-            ep = {c.key: {k: v.astype(np.float64) if v.dtype.kind == "f" else v for k, v in stats[c.key][e].items()}}
-            agg = ep if agg is None else aggregate_stats([agg, ep])
+        # episode by episode, on the float64 values convert's per-episode stats.json files hold
+        agg = statsfold.fold({c.key: {k: v.astype(np.float64) if v.dtype.kind == "f" else v
+                                      for k, v in stats[c.key][e].items()}} for e in sorted(stats[c.key]))
         if agg is not None:
             out[c.key] = serialize_dict(agg)[c.key]
     return out

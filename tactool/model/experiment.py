@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from tactool.files import write_text
 from tactool.model.config import VARIANTS, make_config
 
 MOVE_M = 0.01  # a chunk whose recorded end-effector y travels more than this is a decision to score
@@ -86,8 +87,8 @@ def run_ablation(out: Path | str, opts: AblationOptions = AblationOptions(),
                              "val_episodes": ev["episodes"], "samples": ev["samples"]})
     rows = summarise(per_seed, opts.variants)
     result = {"options": asdict(opts), "dataset": str(ds), "rows": rows, "per_seed": per_seed}
-    (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "table.md").write_text(table(rows) + "\n")
+    write_text(out / "results.json", json.dumps(result, indent=2) + "\n")
+    write_text(out / "table.md", table(rows) + "\n")
     return result
 
 

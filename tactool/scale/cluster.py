@@ -167,9 +167,11 @@ def convert_rank(workdir: Path, plan: Plan, rank: int, opts: ConvertOptions, wor
     shard = shard_dir(workdir, rank)
     t0 = time.perf_counter()
     if shard.is_dir():  # published, then killed before the report: the shard's manifest says what it holds
-        manifest = json.loads((shard / "meta/tactool/manifest.json").read_text())
+        from tactool.dataset import meta
+
+        manifest = meta.require_manifest(shard, "a cluster shard")
         episodes, rejected = len(manifest["sources"]), list(manifest.get("rejected", []))
-        frames = int(json.loads((shard / "meta/info.json").read_text())["total_frames"])
+        frames = int(meta.info(shard)["total_frames"])
     else:
         # --resume: a task killed before (preempted, out of time) left its finished episodes in its staging
         run_opts = replace(opts, resume=True, append=False, workers=workers,
@@ -271,10 +273,12 @@ def aggregate(workdir: Path, out: Path | None = None, *, overwrite: bool = False
 
 def aggregated_from(out: Path, plan: Plan) -> tuple[int, int] | None:
     """(episodes, frames) when `out` is this plan's aggregate already."""
+    from tactool.dataset import meta
+
     try:
-        manifest = json.loads((out / "meta/tactool/manifest.json").read_text())
-        info = json.loads((out / "meta/info.json").read_text())
-    except (OSError, ValueError):
+        manifest = meta.manifest(out) or {}
+        info = meta.info(out)
+    except DatasetError:
         return None
     if manifest.get("cluster", {}).get("plan") != plan.id:
         return None
@@ -286,7 +290,7 @@ def _renumbered(roots: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str,
     shard's manifest; shards whose features differ from the first's are refused."""
     from tactool.dataset import assemble as merge
     from tactool.dataset import meta
-    from tactool.dataset.schema import EPISODE_META, MANIFEST
+    from tactool.dataset.schema import EPISODE_META
 
     records: list[dict[str, Any]] = []
     sources: list[dict[str, Any]] = []
@@ -301,11 +305,13 @@ def _renumbered(roots: list[Path]) -> tuple[list[dict[str, Any]], list[dict[str,
             diff = sorted(k for k in feats.keys() | features.keys() if feats.get(k) != features.get(k))
             raise DatasetError(f"{root}: features differ from the first shard's ({', '.join(diff)}): its logs were "
                                "recorded with other streams; convert them into a separate dataset")
-        manifest = json.loads((root / MANIFEST).read_text())
+        manifest = meta.require_manifest(root, "a cluster shard")
         first = first or manifest
         offset = len(records)
         for i in range(int(info["total_episodes"])):
-            rec = json.loads((root / EPISODE_META.format(index=i)).read_text())
+            rec = meta.episode_record(root, i)
+            if rec is None:
+                raise DatasetError(f"{root / EPISODE_META.format(index=i)}: missing")
             records.append({**rec, "episode_index": offset + i})
         sources += [{**s, "episode_index": offset + int(s["episode_index"])} for s in manifest["sources"]]
     return records, sources, first
