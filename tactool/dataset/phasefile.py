@@ -27,7 +27,7 @@ def to_parquet_bytes(episode_index: npt.NDArray[np.int64], frame_index: npt.NDAr
     table = pa.table({"episode_index": pa.array(episode_index, pa.int64()),
                       "frame_index": pa.array(frame_index, pa.int64()),
                       "phase": pa.array(phase, pa.int8())})
-    table = table.replace_schema_metadata({"tactool.core.phases": json.dumps(
+    table = table.replace_schema_metadata({"tactool.phases": json.dumps(
         {"params": params.to_dict(), "names": list(PHASE_NAMES)})})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
@@ -48,7 +48,7 @@ def read(root: Path) -> tuple[dict[str, npt.NDArray[Any]], PhaseParams] | None:
         return None
     try:
         table = pq.read_table(p)
-        meta = json.loads((table.schema.metadata or {})[b"tactool.core.phases"])
+        meta = json.loads((table.schema.metadata or {})[b"tactool.phases"])
         params = PhaseParams.from_dict(meta["params"])
     except (OSError, KeyError, ValueError, TypeError) as err:
         raise DatasetError(f"{p}: not a tactool phases file: {err}") from err

@@ -30,7 +30,7 @@ from tactool.sources.typestore import store_from_schema
 from tactool.sources.util import describe as _describe
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-EPISODE_METADATA = "tactool.core.episode"
+EPISODE_METADATA = "tactool.episode"
 _MAX_RECORD = 4 * 2**30
 
 Decoder = Callable[[bytes], Any]
@@ -209,7 +209,7 @@ class McapSource:
 
     @property
     def episode(self) -> dict[str, Any]:
-        """operator / success / notes from the "tactool.core.episode" metadata record that `tactool record`
+        """operator / success / notes from the "tactool.episode" metadata record that `tactool record`
         writes (as the folder format's episode.json); {} for other files."""
         meta = self._read_layout().metadata.get(EPISODE_METADATA, {})
         out: dict[str, Any] = {k: meta[k] for k in ("operator", "notes") if meta.get(k)}
