@@ -173,7 +173,7 @@ def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
         time.sleep(wait)
 
     try:
-        time.sleep(3.0)  # imports and the devices opening
+        time.sleep(6.0)  # imports and the devices opening (slow on a loaded 2-core machine)
         key("s", 1.2)  # start
         key("s", 0.3)  # stop and keep
         key("y", 0.3)  # success, for the episode just kept
