@@ -160,32 +160,58 @@ def test_killed_recorder_leaves_a_readable_file_up_to_the_last_chunk(tmp_path: P
 
 
 def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
+    """Each key goes in once the recorder says it waits for it (its status lines on stderr), so a slow start
+    on a loaded machine can neither bunch the keys together nor leave an episode without messages."""
+    import queue
+    import threading
+
     out = tmp_path / "rec"
     cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--seconds", "20", "--sim-scale", "0.1",
-           "--out", str(out), "--json"]
+           "--out", str(out)]
     proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    stdin = proc.stdin
-    assert stdin is not None  # for the type checker: stdin=PIPE
+    stdin, stderr = proc.stdin, proc.stderr
+    assert stdin is not None and stderr is not None  # for the type checker: PIPE
+    lines: queue.Queue[str] = queue.Queue()
+    seen: list[str] = []
+    threading.Thread(target=lambda: [lines.put(line) for line in stderr], daemon=True).start()
 
-    def key(k: str, wait: float) -> None:
+    def wait_for(prefix: str) -> None:
+        deadline = time.monotonic() + 90.0
+        while time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                continue
+            seen.append(line)
+            if line.startswith(prefix):
+                return
+        raise AssertionError(f"no {prefix!r} line within 90 s; stderr so far:\n{''.join(seen)}")
+
+    def key(k: str) -> None:
         stdin.write(k + "\n")
         stdin.flush()
-        time.sleep(wait)
 
     try:
-        time.sleep(6.0)  # imports and the devices opening (slow on a loaded 2-core machine)
-        key("s", 1.2)  # start
-        key("s", 0.3)  # stop and keep
-        key("y", 0.3)  # success, for the episode just kept
-        key("s", 0.8)  # start
-        key("d", 0.3)  # stop and discard
-        key("q", 0.0)
-        stdout, stderr = proc.communicate(timeout=60)
+        wait_for("ready")
+        key("s")  # start
+        wait_for("recording episode 0")
+        time.sleep(2.0)  # messages arrive
+        key("s")  # stop and keep
+        wait_for("ready")
+        key("y")  # success, for the episode just kept
+        key("s")  # start
+        wait_for("recording episode 1")
+        time.sleep(0.5)
+        key("d")  # stop and discard
+        wait_for("ready")
+        key("q")
+        proc.communicate(timeout=60)
     finally:
         proc.kill()  # never left running by a failure
-    assert proc.returncode == 0, stderr + stdout
-    eps = json.loads(stdout)["episodes"]
+    assert proc.returncode == 0, "".join(seen)
+    eps = [json.loads(line) for line in (out / "recording.jsonl").read_text().splitlines()]
     assert [(e["kept"], e["success"]) for e in eps] == [(True, True), (False, None)]
+    assert eps[0]["check"]["status"] != "error", eps[0]["check"]
     assert (out / "episode_000000.mcap").is_file()
     assert (out / "discarded/episode_000001.mcap.discarded").is_file()
     with McapSource(out / "episode_000000.mcap") as src:
