@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-ActionMode = Literal["ee-next", "joint-next", "spacemouse"]  # tactool.ingest
+ActionMode = Literal["auto", "ee-next", "joint-next", "target", "spacemouse"]  # tactool.ingest
 StampPolicy = Literal["auto", "header", "log"]  # tactool.core.sync
 TactileStorage = Literal["video", "image"]  # tactool.dataset.schema
 EncoderName = Literal["wan", "diffusers-kl", "tactool", "pixels"]  # tactool.latent.encoders.ENCODER_NAMES
@@ -20,6 +20,8 @@ LogFormat = Literal["rosbag1", "rosbag2-sqlite3", "rosbag2-mcap", "mcap", "folde
 SynthTask = Literal["peel-cucumber", "cut-banana", "insert-usb", "play-mahjong", "pick-baguette",
                     "clean-whiteboard"]
 SynthTaskOrMixed = Literal[SynthTask, "mixed"]  # "mixed": episode i gets the i-th task, cycling
+SynthRobot = Literal["panda", "arm6", "bimanual"]  # the arm(s) of a synthetic rig (tactool.synth.rigs)
+SynthTactileType = Literal["image", "taxel"]  # gel images, or a magnetometer skin's field changes
 Compression = Literal["none", "lz4", "zstd"]  # MCAP chunk compression of `tactool record`
 Executor = Literal["local", "slurm"]  # datatrove executors of `tactool cluster convert`
 

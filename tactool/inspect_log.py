@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from tactool.errors import MappingError
-from tactool.mapping import detect
+from tactool.mapping import TASK_TOPICS, detect, left_out
 from tactool.sources import detect_format, open_log
 
 
@@ -53,7 +53,9 @@ def inspect_log(path: Path) -> dict[str, Any]:
     if notes:
         report["notes"] = notes
     try:
-        report["mapping"] = detect(topics, path).to_dict()
+        mp = detect(topics, path)
+        report["mapping"] = mp.to_dict()
+        report["left_out"] = left_out(topics, mp, TASK_TOPICS)
     except MappingError as err:
         report["mapping"] = None
         report["mapping_error"] = str(err)

@@ -16,13 +16,14 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.core.episode import Episode
+from tactool.core.robot_model import RobotModel
 from tactool.core.sync import SyncSettings
 from tactool.errors import TactoolError
 from tactool.ingest import ActionMode, build_episode, iter_frames
+from tactool.mapping import TASK_TOPICS
 from tactool.sources.base import LogSource
 
 DEFAULT_TASK = "teleoperated demonstration"
-TASK_TOPICS = ("/task", "task", "/language_instruction", "/instruction")
 Frame = dict[str, npt.NDArray[np.uint8]]  # role -> (H, W, 3) uint8 RGB
 
 
@@ -94,8 +95,9 @@ class LogJob:
 
 @contextmanager
 def open_job(path: Path, *, mapping_file: dict[str, Any] | None = None, mapping: dict[str, Any] | None = None,
-             task: str | None = None, sync: SyncSettings | None = None, action_mode: ActionMode = "ee-next",
-             salvage: bool = False, workdir: Path | None = None) -> Iterator[LogJob]:
+             task: str | None = None, sync: SyncSettings | None = None, action_mode: ActionMode = "auto",
+             salvage: bool = False, workdir: Path | None = None,
+             model: RobotModel | None = None, extras: tuple[str, ...] = ()) -> Iterator[LogJob]:
     """One log as an Episode, open for its frames while the block runs. The mapping is resolved from the
     log's topics (and `mapping_file`, a loaded mapping file), or given already resolved (`mapping`, as an
     episode record keeps it). The task: `task`, else the mapping file's, else the log's own, else the
@@ -110,7 +112,7 @@ def open_job(path: Path, *, mapping_file: dict[str, Any] | None = None, mapping:
             mp = mapping_mod.resolve(src.topics(), path, mapping_file)
             mapping, mp_task = mp.to_dict(), mp.task
         name = task or mp_task or log_task(src) or DEFAULT_TASK
-        ep = build_episode(src, mapping, name, sync or SyncSettings(), action_mode)
+        ep = build_episode(src, mapping, name, sync or SyncSettings(), action_mode, model, extras)
         notes = ep.meta.setdefault("notes", [])
         carried = episode_json(src)
         for k in ("operator", "success", "notes"):

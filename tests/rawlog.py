@@ -3,6 +3,7 @@ third-party readers (rosbags, mcap_ros2, pandas/cv2), without any tactool code i
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -78,14 +79,32 @@ def nearest_index(times: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return np.abs(times[None, :] - grid[:, None]).argmin(axis=1)
 
 
-def reference_rho(left: list[np.ndarray], right: list[np.ndarray]) -> np.ndarray:
-    def deltas(frames: list[np.ndarray]) -> np.ndarray:
+def held(d: np.ndarray, repeated: np.ndarray, max_steps: int = 3) -> np.ndarray:
+    """The repeat rule: a step that repeats the previous step's frame takes the view's last measured delta,
+    for up to `max_steps` steps in a row (0 beyond)."""
+    out, last, run = d.copy(), 0.0, 0
+    for t in range(1, len(d)):
+        if repeated[t]:
+            run += 1
+            out[t] = last if run <= max_steps else 0.0
+        else:
+            run, last = 0, d[t]
+    return out
+
+
+def reference_rho(left: list[np.ndarray], right: list[np.ndarray], left_index: np.ndarray | None = None,
+                  right_index: np.ndarray | None = None) -> np.ndarray:
+    """rho from the grid's frames; `*_index`: which message each grid frame is (a repeat: the same message as
+    the step before), else repeats are identical frames."""
+    def deltas(frames: list[np.ndarray], index: np.ndarray | None) -> np.ndarray:
         d = np.zeros(len(frames))
         for t in range(1, len(frames)):
             d[t] = np.abs(frames[t].astype(np.int16) - frames[t - 1].astype(np.int16)).mean() / 255.0
-        return d
+        rep = (np.r_[False, index[1:] == index[:-1]] if index is not None
+               else np.array([False] + [np.array_equal(a, b) for a, b in itertools.pairwise(frames)]))
+        return held(d, rep)
 
-    return np.maximum(deltas(left), deltas(right))
+    return np.maximum(deltas(left, left_index), deltas(right, right_index))
 
 
 def reference_gate(rho: np.ndarray) -> np.ndarray:

@@ -72,11 +72,12 @@ def test_round_trip(tmp_path: Path, fmt: str) -> None:
         assert n == int((ep_idx == e).sum())
         grid = meta["grid_start_ns"] + (np.arange(n, dtype=np.int64) * 1_000_000_000) // 30
         raw = rawlog.read(log, fmt)
-        frames = {}
+        frames, index = {}, {}
         for side, topic in rawlog.TAC.items():
             times = np.array([t for t, _ in raw[topic]], dtype=np.int64)
-            frames[side] = [raw[topic][i][1] for i in rawlog.nearest_index(times, grid)]
-        rho = rawlog.reference_rho(frames["left"], frames["right"])
+            index[side] = rawlog.nearest_index(times, grid)
+            frames[side] = [raw[topic][i][1] for i in index[side]]
+        rho = rawlog.reference_rho(frames["left"], frames["right"], index["left"], index["right"])
         np.testing.assert_allclose(rho_all[ep_idx == e], rho, atol=1e-6)
         assert rho_all[ep_idx == e][0] == 0.0
         np.testing.assert_allclose(gate_all[ep_idx == e], rawlog.reference_gate(rho), atol=1e-5)

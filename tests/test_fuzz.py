@@ -29,11 +29,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tactool.decode import (
+    ArraySample,
     ImageMeta,
     JointSample,
     JoySample,
     RobotSample,
     TwistSample,
+    WrenchSample,
     decode_image,
     decode_lowdim,
     header_stamp_ns,
@@ -333,6 +335,25 @@ def joys(draw: st.DrawFn) -> Any:
     return obj(**drop(draw, fields))
 
 
+@st.composite
+def wrenches(draw: st.DrawFn) -> Any:
+    return obj(**drop(draw, {"force": draw(xyz()), "torque": draw(xyz())}))
+
+
+@st.composite
+def wrenches_stamped(draw: st.DrawFn) -> Any:
+    return obj(**drop(draw, {"header": draw(headers()), "wrench": draw(st.one_of(wrenches(), junk))}))
+
+
+@st.composite
+def multi_arrays(draw: st.DrawFn) -> Any:
+    n = draw(st.integers(0, 12))
+    dims = draw(st.one_of(st.lists(st.builds(obj, label=st.text(max_size=3), size=st.integers(-2, 6),
+                                             stride=st.integers(0, 40)), max_size=3), junk))
+    layout = draw(st.one_of(st.builds(obj, dim=st.just(dims), data_offset=st.integers(-1, 14)), junk))
+    return obj(**drop(draw, {"layout": layout, "data": draw(vectors(n))}))
+
+
 # ---- tactool's own records -----------------------------------------------------------------------------------
 
 _TMP = tempfile.TemporaryDirectory(prefix="tactool-fuzz-")
@@ -360,6 +381,8 @@ OWN: dict[str, st.SearchStrategy[Any]] = {
     "tactool/JointSample": st.builds(JointSample, names=st.tuples(st.text(max_size=3)), position=arrays),
     "tactool/TwistSample": st.builds(TwistSample, axes=arrays),
     "tactool/JoySample": st.builds(JoySample, axes=arrays, buttons=st.just(np.zeros(2, np.int32))),
+    "tactool/WrenchSample": st.builds(WrenchSample, wrench=arrays),
+    "tactool/ArraySample": st.builds(ArraySample, data=arrays, shape=st.tuples(st.integers(0, 4))),
 }
 
 MESSAGES: dict[str, st.SearchStrategy[Any]] = {
@@ -372,6 +395,9 @@ MESSAGES: dict[str, st.SearchStrategy[Any]] = {
     "geometry_msgs/msg/Twist": twists(),
     "geometry_msgs/msg/TwistStamped": twists_stamped(),
     "sensor_msgs/msg/Joy": joys(),
+    "geometry_msgs/msg/Wrench": wrenches(),
+    "geometry_msgs/msg/WrenchStamped": wrenches_stamped(),
+    **{f"std_msgs/msg/{t}MultiArray": multi_arrays() for t in ("Float32", "Float64", "Int16", "Int32")},
     **{k: st.one_of(v, v.map(lambda s: SimpleNamespace(**vars(s))), junk) for k, v in OWN.items()},
 }
 
@@ -408,6 +434,14 @@ def check_lowdim(kind: str | None, out: Any) -> None:
         assert isinstance(out, TwistSample)
         vec(out.axes, 6)
         assert np.all(np.isfinite(out.axes))
+    elif kind == "wrench":
+        assert isinstance(out, WrenchSample)
+        vec(out.wrench, 6)
+        assert np.all(np.isfinite(out.wrench))
+    elif kind == "array":
+        assert isinstance(out, ArraySample)
+        vec(out.data)
+        assert all(isinstance(d, int) and d >= 0 for d in out.shape) and int(np.prod(out.shape)) == out.data.size
     else:
         assert kind == "joy" and isinstance(out, JoySample)
         vec(out.axes)

@@ -21,18 +21,22 @@ from tactool.core.gate import GateParams, gate
 from tactool.dataset import phasefile as phases_io
 from tactool.dataset.reader import episodes_table, manifest, read_columns
 from tactool.errors import TactoolError
+from tests import rawlog
 from tests.helpers import imread, lerobot_dataset, schema, video_frames
 
 LEFT, RIGHT = "observation.tactile.left", "observation.tactile.right"
+VIEWS = {"left": LEFT, "right": RIGHT}
 RHO, GATE = "observation.contact.rho", "observation.contact.gate"
 runner = CliRunner()
 
 
 def _np_rho(left: list[np.ndarray], right: list[np.ndarray]) -> np.ndarray:
-    """Independent rho: int16 differences in numpy, the max of the two views, rho_0 = 0."""
+    """Independent rho: int16 differences in numpy, the max of the two views, rho_0 = 0, a repeated
+    (identical) frame holding the view's last delta."""
     def d(fr: list[np.ndarray]) -> np.ndarray:
-        return np.array([0.0] + [np.abs(b.astype(np.int16) - a.astype(np.int16)).mean() / 255
-                                 for a, b in itertools.pairwise(fr)])
+        raw = np.array([0.0] + [np.abs(b.astype(np.int16) - a.astype(np.int16)).mean() / 255
+                                for a, b in itertools.pairwise(fr)])
+        return rawlog.held(raw, np.array([False] + [np.array_equal(a, b) for a, b in itertools.pairwise(fr)]))
     return np.maximum(d(left), d(right))
 
 
@@ -92,21 +96,21 @@ def test_recompute_resize(lossless_dataset: Path, tmp_path: Path) -> None:
 
 def test_recompute_errors(small_dataset: Path, tmp_path: Path) -> None:
     with pytest.raises(TactoolError, match=r"observation\.tactile\.nope"):
-        recompute(small_dataset, tmp_path / "x", RegateOptions(left="observation.tactile.nope"))
+        recompute(small_dataset, tmp_path / "x", RegateOptions(views={"left": "observation.tactile.nope"}))
     with pytest.raises(TactoolError, match=r"observation\.state.*not an image"):
-        recompute(small_dataset, tmp_path / "x", RegateOptions(left="observation.state"))
+        recompute(small_dataset, tmp_path / "x", RegateOptions(views={"left": "observation.state"}))
     assert not (tmp_path / "x").exists()
 
 
 def test_codec_error_lossless_is_zero(lossless_dataset: Path) -> None:
-    rep = codec_error(lossless_dataset, LEFT, RIGHT, GateParams())
+    rep = codec_error(lossless_dataset, VIEWS, GateParams())
     assert rep["frames"] > 400 and rep["abs_error"]["max"] == 0.0 and rep["gate_moved_share"] == 0.0
     assert rep["reference"].startswith("source logs")
 
 
 def test_codec_error_video(small_dataset: Path, lossless_dataset: Path) -> None:
-    rep = codec_error(small_dataset, LEFT, RIGHT, GateParams())
-    ref = codec_error(small_dataset, LEFT, RIGHT, GateParams(), reference=lossless_dataset)
+    rep = codec_error(small_dataset, VIEWS, GateParams())
+    ref = codec_error(small_dataset, VIEWS, GateParams(), reference=lossless_dataset)
     # the lossless copy holds the same raw frames as the logs: the same answer either way
     assert rep["abs_error"] == ref["abs_error"] and rep["gate_moved_share"] == ref["gate_moved_share"]
     raw = read_columns(small_dataset, [RHO])
@@ -115,7 +119,7 @@ def test_codec_error_video(small_dataset: Path, lossless_dataset: Path) -> None:
     assert rep["abs_error"]["median"] > 2e-4 and rep["gate_moved_share"] > 0.2
     assert rep["codec"]["codec"] == "av1"
     with pytest.raises(TactoolError, match="stored as video, not lossless"):
-        codec_error(lossless_dataset, LEFT, RIGHT, GateParams(), reference=small_dataset)
+        codec_error(lossless_dataset, VIEWS, GateParams(), reference=small_dataset)
 
 
 def test_calibrate_recovers_noise_floor() -> None:
@@ -228,12 +232,12 @@ def test_foreign_dataset_stats_then_gate(tmp_path: Path) -> None:
     st = write_stats(src, tmp_path / "st0", StatsOptions())
     assert "gate" not in st and not (tmp_path / "st0" / "gate_stats.json").exists()
     assert (tmp_path / "st0" / "report.html").is_file()
-    assert "missing_stream" in st["warning_kinds"]
+    assert "missing_stream" not in st["warning_kinds"]  # gel_l, gel_r: recognised as tactile views
     r = runner.invoke(app, ["gate", "calibrate", str(src)])
     assert r.exit_code == 1 and "tactool gate" in str(r.exception)
-    r = runner.invoke(app, ["gate", str(src), "--out", str(tmp_path / "g"), "--left", "observation.images.gel_l",
-                            "--right", "observation.images.gel_r", "--quiet"])
+    r = runner.invoke(app, ["gate", str(src), "--out", str(tmp_path / "g"), "--quiet", "--json"])
     assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["views"] == {"gel_l": "observation.images.gel_l", "gel_r": "observation.images.gel_r"}
     man = manifest(tmp_path / "g")
     assert man is not None and man["origin"] == "gate" and "codec" in man["gate"]["computed_from"]
     jsonschema.validate(man, schema("manifest"))
@@ -244,3 +248,36 @@ def test_foreign_dataset_stats_then_gate(tmp_path: Path) -> None:
     r = runner.invoke(app, ["gate", "codec-error", str(tmp_path / "g"), "--left", "observation.images.gel_l",
                             "--right", "observation.images.gel_r"])
     assert r.exit_code == 1 and "--reference" in str(r.exception)
+
+
+def test_xense_recorder_keys_and_a_rho_far_below_the_operating_point(tmp_path: Path) -> None:
+    """A dataset as a tactile lerobot fork records it (the tactile sensors as cameras named sensor_<serial>,
+    next to a real camera): its tactile views are recognised without options, and a rho far below the
+    gate's midpoint (here a nearly still gel, as long-GOP video gives) is a warning with the numbers that
+    points to `tactool gate calibrate`."""
+    img = {"dtype": "image", "shape": (24, 32, 3), "names": ["height", "width", "channels"]}
+    features = {"observation.images.wrist_cam": img, "observation.images.sensor_OG000344": img,
+                "observation.images.sensor_OG000345": img,
+                "observation.state": {"dtype": "float32", "shape": (1,), "names": ["gripper.pos"]}}
+    rng = np.random.default_rng(1)
+    base = rng.integers(60, 200, (24, 32, 3)).astype(np.uint8)
+
+    def frame(i: int) -> dict[str, Any]:
+        gel = base.copy()
+        gel[i % 24, i % 32, 0] ^= 1  # one subpixel off by a grey level: two differ between frames
+        return {"observation.images.wrist_cam": rng.integers(0, 255, (24, 32, 3), dtype=np.uint8),
+                "observation.images.sensor_OG000344": gel, "observation.images.sensor_OG000345": gel.copy(),
+                "observation.state": np.array([0.5], dtype=np.float32), "task": "grasp"}
+
+    src = lerobot_dataset(tmp_path / "xense", features, (20,), frame, repo_id="local/xense", fps=30,
+                          use_videos=False)
+    r = runner.invoke(app, ["gate", str(src), "--out", str(tmp_path / "g"), "--json", "--quiet"])
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert res["views"] == {"sensor_OG000344": "observation.images.sensor_OG000344",
+                            "sensor_OG000345": "observation.images.sensor_OG000345"}
+    assert len(res["warnings"]) == 1 and "below the gate's midpoint m = 0.002" in res["warnings"][0]
+    assert f"tactool gate calibrate {src}" in res["warnings"][0]
+    cols = read_columns(tmp_path / "g", [RHO, "observation.contact.delta"])
+    assert cols["observation.contact.delta"].shape[1] == 2
+    np.testing.assert_allclose(cols[RHO][1:], 2 / (24 * 32 * 3 * 255), rtol=1e-5)  # 590x below m

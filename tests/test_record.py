@@ -173,7 +173,11 @@ def test_keys_start_keep_mark_and_discard(tmp_path: Path) -> None:
     assert stdin is not None and stderr is not None  # for the type checker: PIPE
     lines: queue.Queue[str] = queue.Queue()
     seen: list[str] = []
-    threading.Thread(target=lambda: [lines.put(line) for line in stderr], daemon=True).start()
+    def pump() -> None:
+        for line in stderr:
+            lines.put(line)
+
+    threading.Thread(target=pump, daemon=True).start()
 
     def wait_for(prefix: str) -> None:
         deadline = time.monotonic() + 90.0

@@ -32,7 +32,18 @@ if TYPE_CHECKING:
 # The options that decide what an episode holds, shared by `convert` and `cluster convert`.
 TaskOpt = Annotated[str | None, typer.Option("--task", help="Language instruction for every episode.")]
 ActionOpt = Annotated[ActionMode, typer.Option("--action", help="The action of a frame: the next end-effector "
-                                               "pose, the next joint positions, or the SpaceMouse command.")]
+                                               "pose, the next joint positions, or the SpaceMouse command; auto: "
+                                               "the end-effector pose where the log gives one (or --urdf derives "
+                                               "it), else the joints.")]
+UrdfOpt = Annotated[Path | None, typer.Option("--urdf", help="The robot's URDF: the end-effector pose from its "
+                                              "forward kinematics, for logs of joint positions only (tactool "
+                                              "knows the Panda's; no other robot gets one without it).")]
+ExtrasOpt = Annotated[str | None, typer.Option("--extras", help="Also keep, from the robot state message, "
+                                               "wrench (its external wrench estimate, as observation.wrench) "
+                                               "and/or effort (joint torques, as observation.effort): "
+                                               "comma-separated. A wrench topic of its own is always kept.")]
+EeLinkOpt = Annotated[str | None, typer.Option("--ee-link", help="The URDF link that is the end effector "
+                                               "(default: the end of its longest chain of moving joints).")]
 TactileStorageOpt = Annotated[TactileStorage, typer.Option("--tactile-storage", help="video (lossy, small) or "
                                                            "image (lossless PNG).")]
 VcodecOpt = Annotated[str, typer.Option("--vcodec", help="Video codec (lerobot's default is libsvtav1).")]
@@ -48,6 +59,10 @@ ToleranceOpt = Annotated[float, typer.Option("--tolerance-ms", help="Nearest-fra
                                              "frame counts as a gap.")]
 SalvageOpt = Annotated[bool, typer.Option("--salvage", help="Convert the complete part of truncated MCAP files "
                                           "and ROS1 bags (what was cut goes in the episode metadata).")]
+FpsOpt = Annotated[int, typer.Option("--fps", min=1, max=1000, help="Grid rate of the dataset [Hz]: one frame "
+                                     "per 1/fps s.")]
+RobotTypeOpt = Annotated[str | None, typer.Option("--robot-type", help="info.json's robot_type (default: what the "
+                                                  "log's driver says, e.g. franka; else unknown).")]
 LogsArg = Annotated[list[Path], typer.Argument(help="Log files, bag folders, or folders that hold logs.")]
 
 
@@ -62,19 +77,33 @@ def _options(mapping: Path | None, task: str | None, action: ActionMode, tactile
     from tactool.dataset.writer import WriterOptions
 
     gparams, calibration = load_params_file(gate_params) if gate_params else (GateParams(), None)
+    if rest.get("urdf") is not None:
+        from tactool.convert.options import robot_model
+
+        robot_model(rest["urdf"], rest.get("ee_link"))  # a bad URDF fails now, before any log is read
     if mapping is not None:
         from tactool.mapping import load_mapping_file
 
         load_mapping_file(mapping)  # a bad mapping file fails now, not after lerobot has loaded
     return ConvertOptions(
-        mapping_file=mapping, task=task, action_mode=action,
-        sync=SyncSettings(stamp_policy=stamps, image_tolerance_ms=tolerance_ms),
+        mapping_file=mapping, task=task, action_mode=action, robot_type=rest.get("robot_type"),
+        urdf=rest.get("urdf"), ee_link=rest.get("ee_link"), extras=_extras(rest.get("extras")),
+        sync=SyncSettings(fps=rest.get("fps", 30), stamp_policy=stamps, image_tolerance_ms=tolerance_ms),
         writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,
                              gate=gparams, gate_calibration=calibration, gate_resize=gate_resize,
                              overwrite=rest.get("overwrite", False)),
         resume=rest.get("resume", False), append=rest.get("append", False), salvage=salvage,
         workers=rest.get("workers", 1),
     )
+
+
+def _extras(text: str | None) -> tuple[str, ...]:
+    from tactool.ingest import EXTRAS
+
+    picked = tuple(dict.fromkeys(x.strip() for x in (text or "").split(",") if x.strip()))
+    if bad := [x for x in picked if x not in EXTRAS]:
+        raise usage_error(f"--extras {bad[0]!r}: choose from {', '.join(EXTRAS)}", "--extras")
+    return picked
 
 
 def _found(logs: list[Path]) -> list[Path]:
@@ -114,7 +143,7 @@ def convert(
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder to create.")],
     mapping: MappingOpt = None,
     task: TaskOpt = None,
-    action: ActionOpt = "ee-next",
+    action: ActionOpt = "auto",
     tactile_storage: TactileStorageOpt = "video",
     vcodec: VcodecOpt = "libsvtav1",
     crf: CrfOpt = None,
@@ -122,6 +151,11 @@ def convert(
     gate_params: GateParamsOpt = None,
     stamps: StampsOpt = "auto",
     tolerance_ms: ToleranceOpt = 25.0,
+    fps: FpsOpt = 30,
+    robot_type: RobotTypeOpt = None,
+    urdf: UrdfOpt = None,
+    ee_link: EeLinkOpt = None,
+    extras: ExtrasOpt = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset at --out (and discard "
                                             "what an interrupted run left).")] = False,
     resume: Annotated[bool, typer.Option("--resume", help="Finish an interrupted run: logs whose finished episodes "
@@ -137,7 +171,7 @@ def convert(
 ) -> None:
     """Convert ROS1/ROS2 bags, MCAP files and folders into a LeRobot v3.0 dataset with the contact gate.
 
-    Each log becomes one episode on a 30 Hz grid. Logs that cannot be read are listed and skipped; the
+    Each log becomes one episode on a grid (30 Hz unless --fps). Logs that cannot be read are listed and skipped; the
     exit status is non-zero if any was rejected.
 
     Examples:
@@ -155,6 +189,8 @@ def convert(
       tactool convert logs/ --out ds --resume        # after a crash or Ctrl-C
 
       tactool convert tuesday/ --out ds --append     # add a day's logs to a dataset
+
+      tactool convert ur5_logs/ --out ds --fps 15 --robot-type ur5e --urdf ur5e.urdf
     """
     from tactool.convert import convert as run
     from tactool.errors import TactoolError
@@ -165,7 +201,8 @@ def convert(
         raise TactoolError(f"{out} already exists (use --overwrite to replace it, or --append to add to it)")
     found = _found(logs)
     opts = _options(mapping, task, action, tactile_storage, vcodec, crf, gate_resize, gate_params, stamps,
-                    tolerance_ms, salvage, overwrite=overwrite, resume=resume, append=append, workers=workers)
+                    tolerance_ms, salvage, overwrite=overwrite, resume=resume, append=append, workers=workers,
+                    fps=fps, robot_type=robot_type, urdf=urdf, ee_link=ee_link, extras=extras)
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
         parallel = workers > 1 and len(found) > 1
@@ -221,7 +258,7 @@ def cluster_convert(
                                                     "cores / workers per task; slurm: no limit).")] = None,
     mapping: MappingOpt = None,
     task: TaskOpt = None,
-    action: ActionOpt = "ee-next",
+    action: ActionOpt = "auto",
     tactile_storage: TactileStorageOpt = "video",
     vcodec: VcodecOpt = "libsvtav1",
     crf: CrfOpt = None,
@@ -229,6 +266,11 @@ def cluster_convert(
     gate_params: GateParamsOpt = None,
     stamps: StampsOpt = "auto",
     tolerance_ms: ToleranceOpt = 25.0,
+    fps: FpsOpt = 30,
+    robot_type: RobotTypeOpt = None,
+    urdf: UrdfOpt = None,
+    ee_link: EeLinkOpt = None,
+    extras: ExtrasOpt = None,
     salvage: SalvageOpt = False,
     overwrite: OverwriteOpt = False,
     slurm_partition: Annotated[str | None, typer.Option("--slurm-partition", help="Slurm partition (required with "
@@ -273,7 +315,9 @@ def cluster_convert(
         extra[key.lstrip("-")] = value
     found = _found(logs)
     opts = _options(mapping.resolve() if mapping else None, task, action, tactile_storage, vcodec, crf,
-                    gate_resize, gate_params, stamps, tolerance_ms, salvage)  # tasks may run in another folder
+                    gate_resize, gate_params, stamps, tolerance_ms, salvage, fps=fps, robot_type=robot_type,
+                    urdf=urdf.resolve() if urdf else None, ee_link=ee_link,
+                    extras=extras)  # tasks may run in another folder
     if executor == "local":
         preload_lerobot(quiet or as_json)
         with progress_bar(quiet or as_json) as bar:

@@ -27,6 +27,9 @@ from tactool.cli.common import (
 
 LEFT_HELP = "Left tactile feature (default: the contract's observation.tactile.left)."
 RIGHT_HELP = "Right tactile feature (default: the contract's observation.tactile.right)."
+TACTILE_HELP = ("A tactile feature to compute rho from (repeatable; rho is the max over them). Default: every "
+                "observation.tactile.* feature, else the camera features whose name says tactile (tactile, gel, "
+                "digit, xense, sensor_<serial>, ...).")
 
 
 class _DefaultApply(TyperGroup):
@@ -72,6 +75,7 @@ def apply(
     out: NewDatasetOpt = None,
     in_place: InPlaceOpt = False,
     overwrite: OverwriteOpt = False,
+    tactile: list[str] | None = typer.Option(None, "--tactile", "-t", help=TACTILE_HELP),
     left: str | None = typer.Option(None, "--left", help=LEFT_HELP),
     right: str | None = typer.Option(None, "--right", help=RIGHT_HELP),
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file (`gate calibrate "
@@ -101,17 +105,24 @@ def apply(
       tactool gate ds --in-place --params gelsight.json
 
       tactool gate other_ds --out other_gated --left observation.images.gel_l --right observation.images.gel_r
+
+      tactool gate xense_ds --out gated -t observation.images.sensor_OG000344 -t observation.images.sensor_OG000345
     """
-    from tactool.contact.recompute import DEFAULT_LEFT, DEFAULT_RIGHT, RegateOptions, recompute
+    from tactool.contact.recompute import RegateOptions, recompute
+    from tactool.contact.views import resolve_views
+    from tactool.dataset.meta import info
 
     out_or_in_place(out, in_place)
     params, cal = _params(params_file, m=m, s=s, k=k, eps=eps, g_min=g_min, g_max=g_max)
-    opts = RegateOptions(left=left or DEFAULT_LEFT, right=right or DEFAULT_RIGHT, params=params, resize=resize,
-                         calibration=cal, in_place=in_place, overwrite=overwrite)
+    views = resolve_views(dataset, info(dataset)["features"], tactile or (), left, right)
+    opts = RegateOptions(views=views, params=params, resize=resize, calibration=cal, in_place=in_place,
+                         overwrite=overwrite)
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task(f"gate {dataset.name}", total=None)
         res = recompute(dataset, out, opts, lambda done, total: bar.update(task, completed=done, total=total))
+    warning = operating_point_warning(res.rho_median, params, dataset)
     summary = {"out": str(res.out), "backup": None if res.backup is None else str(res.backup),
+               "views": views, "warnings": [warning] if warning else [],
                "episodes": res.episodes, "frames": res.frames, "storage": res.storage,
                "codec_noise": res.codec_noise, "rho_median": res.rho_median, "gate_mean": res.gate_mean,
                "params": params.to_dict(), "seconds": round(res.seconds, 2)}
@@ -125,6 +136,27 @@ def apply(
     if res.codec_noise:
         err_console.print("[yellow]note:[/yellow] rho was computed from decoded video: the codec's noise is part "
                           "of it (measure it with `tactool gate codec-error`)")
+    if warning:
+        err_console.print(f"[yellow]warning:[/yellow] {escape(warning)}")
+
+
+OFF_POINT = 10.0  # a median rho this many times below or above m leaves the gate at one of its bounds
+
+
+def operating_point_warning(rho_median: float, params: Any, dataset: Path) -> str | None:
+    """A warning when the recomputed rho sits far from the gate's operating point (its midpoint m): g then
+    stays near g_min (or g_max) nearly everywhere and the constants do not fit this data."""
+    m = float(params.m)
+    if m <= 0 or rho_median <= 0:
+        return None if rho_median > 0 else ("rho is 0 on every frame (t >= 1): the tactile frames never change; "
+                                            "check the tactile features (--tactile)")
+    ratio = rho_median / m
+    if 1 / OFF_POINT <= ratio <= OFF_POINT:
+        return None
+    side = f"{1 / ratio:.0f}x below" if ratio < 1 else f"{ratio:.0f}x above"
+    bound = "g_min" if ratio < 1 else "g_max"
+    return (f"rho median {rho_median:.3g} is {side} the gate's midpoint m = {m:g}: g sits near {bound} almost "
+            f"everywhere; fit m and s to this dataset with `tactool gate calibrate {dataset}`")
 
 
 @app.command("codec-error")
@@ -132,6 +164,7 @@ def codec_error_cmd(
     dataset: Path = typer.Argument(..., help="Dataset whose tactile frames are stored as video."),
     reference: Path | None = typer.Option(None, "--reference", "-r", help="A lossless copy of the dataset "
                                           "(--tactile-storage image); default: its source logs."),
+    tactile: list[str] | None = typer.Option(None, "--tactile", "-t", help=TACTILE_HELP),
     left: str | None = typer.Option(None, "--left", help=LEFT_HELP),
     right: str | None = typer.Option(None, "--right", help=RIGHT_HELP),
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file; default: the "
@@ -153,7 +186,8 @@ def codec_error_cmd(
     """
     from tactool.contact.codec_error import codec_error
     from tactool.contact.params_file import load_params_file
-    from tactool.contact.recompute import DEFAULT_LEFT, DEFAULT_RIGHT
+    from tactool.contact.views import resolve_views
+    from tactool.dataset.meta import info
     from tactool.stats.gatestats import gate_params
     from tactool.stats.run import finite
 
@@ -161,7 +195,8 @@ def codec_error_cmd(
     params = load_params_file(params_file)[0] if params_file else gate_params(dataset)[0]
     with progress_bar(quiet or as_json) as bar:
         task = bar.add_task(f"codec-error {dataset.name}", total=None)
-        rep = codec_error(dataset, left or DEFAULT_LEFT, right or DEFAULT_RIGHT, params, resize, reference, chosen,
+        views = resolve_views(dataset, info(dataset)["features"], tactile or (), left, right)
+        rep = codec_error(dataset, views, params, resize, reference, chosen,
                           lambda done, total: bar.update(task, completed=done, total=total))
     if as_json:
         print_json(finite(rep))

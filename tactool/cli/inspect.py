@@ -65,11 +65,20 @@ def _show_log(r: dict[str, Any]) -> None:
         t.add_row(escape(tp["name"]), tp["msgtype"], str(tp["count"]), "" if rate is None else f"{rate:.1f}")
     console.print(t)
     mp = r.get("mapping")
-    if isinstance(mp, dict) and mp.get("roles"):
-        m = Table("role", "topic", title="mapping")
-        for role, topic in mp["roles"].items():
+    if isinstance(mp, dict) and (mp.get("roles") or mp.get("cameras") or mp.get("tactile")):
+        m = Table("stream", "topic", title="mapping")
+        for name, topic in (mp.get("cameras") or {}).items():
+            m.add_row(f"observation.images.{name}", topic)
+        for name, topic in (mp.get("tactile") or {}).items():
+            m.add_row(f"observation.tactile.{name}", topic)
+        for role, topic in (mp.get("roles") or {}).items():
             m.add_row(role, topic)
         console.print(m)
+    if r.get("left_out"):
+        lo = Table("topic", "type", "why", title="not converted")
+        for x in r["left_out"]:
+            lo.add_row(escape(x["topic"]), x["msgtype"], escape(x["why"]))
+        console.print(lo)
     if r.get("mapping_error"):
         console.print(f"[yellow]mapping:[/yellow] {escape(str(r['mapping_error']))}")
     if r.get("suggested_mapping_file"):

@@ -67,21 +67,22 @@ def compare(decoded: dict[int, F64], raw: dict[int, F64], params: GateParams) ->
     }
 
 
-def codec_error(root: Path, left: str, right: str, params: GateParams, resize: int | None = None,
+def codec_error(root: Path, views: dict[str, str], params: GateParams, resize: int | None = None,
                 reference: Path | None = None, episodes: list[int] | None = None,
                 progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """The codec-error report for `root` against the raw frames (source logs, or `reference`)."""
     eps = [e for e in episodes_table(root) if episodes is None or int(e["episode_index"]) in episodes]
     if not eps:
         raise DatasetError(f"{root}: no episode selected")
-    kinds = {left: storage(root, left), right: storage(root, right)}
+    keys = list(views.values())
+    kinds = {k: storage(root, k) for k in keys}
     man = manifest(root)
     if reference is None and (man is None or not man.get("sources")):
         raise DatasetError(f"{root}: no source logs recorded (not converted by tactool); "
                            "give a lossless copy with --reference DATASET")
     ref_eps: dict[int, dict[str, Any]] = {}
     if reference is not None:
-        for k in (left, right):
+        for k in keys:
             if storage(reference, k) != "image":
                 raise DatasetError(f"{reference}: {k} is stored as video, not lossless; convert the logs with "
                                    "--tactile-storage image for a reference")
@@ -92,21 +93,21 @@ def codec_error(root: Path, left: str, right: str, params: GateParams, resize: i
     raw: dict[int, F64] = {}
     for ep in eps:
         i = int(ep["episode_index"])
-        decoded[i] = dataset_deltas(root, left, right, ep, resize, tick).max(axis=1)
+        decoded[i] = dataset_deltas(root, keys, ep, resize, tick).max(axis=1)
         if reference is not None:
             if i not in ref_eps or int(ref_eps[i]["length"]) != int(ep["length"]):
                 raise DatasetError(f"{reference}: episode {i} is missing or of another length than in {root}")
-            raw[i] = dataset_deltas(reference, left, right, ref_eps[i], resize).max(axis=1)
+            raw[i] = dataset_deltas(reference, keys, ref_eps[i], resize).max(axis=1)
         else:
             assert man is not None
             raw[i] = source_deltas(man, i, resize).max(axis=1)
         decoded[i][0] = raw[i][0] = 0.0
-    vid = info(root)["features"].get(left, {}).get("info", {})
+    vid = info(root)["features"].get(keys[0], {}).get("info", {})
     out = {
         "dataset": str(root), "reference": str(reference) if reference else "source logs (manifest)",
-        "features": {"left": left, "right": right}, "storage": kinds,
+        "features": dict(views), "storage": kinds,
         "codec": {"codec": vid.get("video.codec"), "pix_fmt": vid.get("video.pix_fmt"), "crf": vid.get("video.crf")}
-        if kinds[left] == "video" else None,
+        if kinds[keys[0]] == "video" else None,
         "resolution": "raw" if resize is None else f"{resize}x{resize}",
         "params": params.to_dict(),
         **compare(decoded, raw, params),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.core.gate import GateState
-from tactool.core.roles import TACTILE_ROLES
+from tactool.core.roles import is_tactile_key
 from tactool.dataset.frames import episode_frames
 from tactool.errors import DatasetError
 
@@ -42,18 +42,25 @@ def side_deltas(frames: Any, resize: int | None, on_frame: Callable[[], None] | 
     return np.asarray(out, dtype=np.float64)
 
 
-def dataset_deltas(root: Path, left: str, right: str, episode: dict[str, Any], resize: int | None,
+def dataset_deltas(root: Path, views: Sequence[str], episode: dict[str, Any], resize: int | None,
                    on_frame: Callable[[], None] | None = None) -> F64:
-    """(T, 2) deltas of one episode from the dataset's frames; both views decode at once (PyAV and the
-    L1 norm release the GIL)."""
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        fl = pool.submit(side_deltas, episode_frames(root, left, episode), resize, on_frame)
-        fr = pool.submit(side_deltas, episode_frames(root, right, episode), resize, None)
-        return np.stack([fl.result(), fr.result()], axis=1)
+    """(T, N) deltas of one episode from the dataset's frames of the N tactile `views` (feature keys); the
+    views decode at once (PyAV and the L1 norm release the GIL)."""
+    if not views:
+        raise DatasetError(f"{root}: no tactile view to compute rho from")
+    from tactool.dataset.reader import info, read_columns
+
+    feats = info(root)["features"]
+    arrays = [k for k in views if feats.get(k, {}).get("dtype") == "float32"]  # taxel views: columns, not frames
+    cols = read_columns(root, arrays, [int(episode["episode_index"])]) if arrays else {}
+    with ThreadPoolExecutor(max_workers=len(views)) as pool:
+        jobs = [pool.submit(side_deltas, cols[k] if k in cols else episode_frames(root, k, episode), resize,
+                            on_frame if i == 0 else None) for i, k in enumerate(views)]
+        return np.stack([j.result() for j in jobs], axis=1)
 
 
 def source_deltas(man: dict[str, Any], episode_index: int, resize: int | None) -> F64:
-    """(T, 2) deltas of one episode from the raw tactile frames of the log it came from (per the manifest:
+    """(T, N) deltas of one episode from the raw tactile frames of the log it came from (per the manifest:
     same mapping, same sync settings, so the same grid)."""
     from tactool.core.sync import SyncSettings
     from tactool.logjob import open_job
@@ -76,12 +83,12 @@ def source_deltas(man: dict[str, Any], episode_index: int, resize: int | None) -
     action_mode = (man.get("action") or {}).get("mode", "ee-next")
     with open_job(path, mapping=src_rec["mapping"], task="", sync=sync, action_mode=action_mode) as job:
         ep = job.episode
-        tactile = {r: p for r, p in ep.images.items() if r in TACTILE_ROLES}
-        if set(tactile) != set(TACTILE_ROLES):
-            raise DatasetError(f"{path}: episode {episode_index} lacks a tactile stream in its source log")
+        tactile = {k: p for k, p in ep.images.items() if is_tactile_key(k)}
+        if not tactile:
+            raise DatasetError(f"{path}: episode {episode_index} has no tactile stream in its source log")
         job.episode = ep = dataclasses.replace(ep, images=tactile)  # decode the tactile views only
-        sl, sr = GateState(resize=resize), GateState(resize=resize)
-        out = np.zeros((ep.length, 2))
+        state = GateState(resize=resize)
+        out = np.zeros((ep.length, len(tactile)))
         for k, fr in enumerate(job.frames()):
-            out[k] = (sl.delta("l", fr["tactile_left"]), sr.delta("r", fr["tactile_right"]))
+            out[k] = state.step_views({key: fr[key] for key in tactile})[0]
     return out

@@ -18,9 +18,10 @@ import numpy as np
 
 import tactool
 from tactool.contact.frames_rho import FrameTicker, dataset_deltas
+from tactool.contact.views import check_views, resolve_views
 from tactool.core import phases as phases_mod
-from tactool.core.gate import GateParams, gate
-from tactool.core.roles import FEATURE_KEY
+from tactool.core.gate import REPEAT_RULE, GateParams, gate
+from tactool.core.roles import is_taxels
 from tactool.dataset import phasefile as phases_io
 from tactool.dataset.edit import NewColumn, write_columns
 from tactool.dataset.frames import storage
@@ -29,16 +30,13 @@ from tactool.dataset.schema import CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, MAN
 from tactool.errors import DatasetError
 from tactool.files import jsonable
 
-DEFAULT_LEFT = FEATURE_KEY["tactile_left"]
-DEFAULT_RIGHT = FEATURE_KEY["tactile_right"]
 CODEC_NOTE = ("decoded video frames: the codec's frame-to-frame noise is part of rho "
               "(`tactool gate codec-error` measures how much)")
 
 
 @dataclass(frozen=True)
 class RegateOptions:
-    left: str = DEFAULT_LEFT
-    right: str = DEFAULT_RIGHT
+    views: dict[str, str] | None = None  # name -> tactile feature key; None: those the dataset has (views.py)
     params: GateParams = field(default_factory=GateParams)
     resize: int | None = None
     phases: phases_mod.PhaseParams = field(default_factory=phases_mod.PhaseParams)
@@ -64,7 +62,7 @@ def computed_from(kinds: dict[str, str]) -> str:
     return CODEC_NOTE if "video" in kinds.values() else "stored image frames (lossless)"
 
 
-def gate_manifest(src: Path, opts: RegateOptions, kinds: dict[str, str]) -> dict[str, Any]:
+def gate_manifest(src: Path, opts: RegateOptions, views: dict[str, str], kinds: dict[str, str]) -> dict[str, Any]:
     """The source's manifest with the new gate section (and a history entry); a new one for datasets
     tactool did not write."""
     man = manifest(src)
@@ -72,7 +70,7 @@ def gate_manifest(src: Path, opts: RegateOptions, kinds: dict[str, str]) -> dict
     section: dict[str, Any] = {
         "params": opts.params.to_dict(), "computed_from": computed_from(kinds),
         "resolution": "raw" if opts.resize is None else f"{opts.resize}x{opts.resize}",
-        "features": {"left": opts.left, "right": opts.right}, "phases": opts.phases.to_dict(),
+        "features": dict(views), "repeats": REPEAT_RULE, "phases": opts.phases.to_dict(),
     }
     if opts.calibration is not None:
         section["calibration"] = opts.calibration
@@ -95,20 +93,22 @@ def recompute(src: Path, out: Path | None, opts: RegateOptions,
 
     started = time.perf_counter()
     inf = info(src)
-    kinds = {opts.left: storage(src, opts.left), opts.right: storage(src, opts.right)}
+    views = dict(opts.views) if opts.views else resolve_views(src, inf["features"])
+    check_views(src, inf["features"], list(views.values()))
+    kinds = {k: "values" if is_taxels(inf["features"][k]) else storage(src, k) for k in views.values()}
     eps = episodes_table(src)
     total = int(sum(int(e["length"]) for e in eps))
     tick = FrameTicker(total, progress)
 
     delta: dict[int, np.ndarray] = {}
     for ep in eps:
-        d = dataset_deltas(src, opts.left, opts.right, ep, opts.resize, tick)
+        d = dataset_deltas(src, list(views.values()), ep, opts.resize, tick)
         d[0] = 0.0  # rho_0 = 0 (the first frame of every episode)
         delta[int(ep["episode_index"])] = d
     rho = {i: d.max(axis=1, keepdims=True) for i, d in delta.items()}
     g = {i: gate(r, opts.params) for i, r in rho.items()}
     columns = [
-        NewColumn(CONTACT_DELTA, {"dtype": "float32", "shape": [2], "names": ["left", "right"]},
+        NewColumn(CONTACT_DELTA, {"dtype": "float32", "shape": [len(views)], "names": list(views)},
                   {i: d.astype(np.float32) for i, d in delta.items()}),
         NewColumn(CONTACT_RHO, {"dtype": "float32", "shape": [1], "names": ["rho"]},
                   {i: r.astype(np.float32) for i, r in rho.items()}),
@@ -121,7 +121,7 @@ def recompute(src: Path, out: Path | None, opts: RegateOptions,
     # Phases from the float32 gate that lands in the parquet, so readers that recompute them agree.
     gv = np.concatenate([g[i].reshape(-1).astype(np.float32).astype(np.float64) for i in order])
     ph = phases_mod.compute(ei, gv, opts.phases)
-    man = gate_manifest(src, opts, kinds)
+    man = gate_manifest(src, opts, views, kinds)
     sidecars = {
         PHASES: phases_io.to_parquet_bytes(ei, fi, ph, opts.phases),
         MANIFEST: (json.dumps(jsonable(man), indent=1, allow_nan=False) + "\n").encode(),

@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tactool.convert.options import ConvertOptions, ConvertResult, Progress
+from tactool.convert.options import ConvertOptions, ConvertResult, Progress, robot_model
 from tactool.core.gate import GateStage
 from tactool.dataset.writer import DatasetWriter, ShardWriter
 from tactool.logjob import open_job
@@ -19,12 +19,13 @@ def convert_log(shards: ShardWriter, path: Path, opts: ConvertOptions, mapping_f
     """(shard, its shard.json, frames, gate CPU seconds). Raises for a bad log. `workdir` holds a salvaged
     copy for the time of the conversion; `started(frames)` is called once the grid is known."""
     w = opts.writer
+    model = robot_model(opts.urdf, opts.ee_link) if opts.urdf is not None else None
     with open_job(path, mapping_file=mapping_file, task=opts.task, sync=opts.sync, action_mode=opts.action_mode,
-                  salvage=opts.salvage, workdir=workdir) as job:
+                  salvage=opts.salvage, workdir=workdir, model=model, extras=opts.extras) as job:
         if started is not None:
             started(job.episode.length)
         gate = GateStage(w.gate, w.gate_resize)
-        shard, meta = shards.write_shard(job.episode, gate(job.frames()), on_frame, digest)
+        shard, meta = shards.write_shard(job.episode, gate(job.frames(), job.episode.arrays), on_frame, digest)
     return shard, meta, job.episode.length, gate.seconds
 
 

@@ -19,7 +19,7 @@ SPACEMOUSE_NAMES: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw", "but
 
 @dataclass
 class ImagePlan:
-    role: str
+    role: str  # the stream's label: its camera name, or tactile_<name>
     topic: str
     msgtype: str
     msg_index: npt.NDArray[np.int64]  # (N,) message of the topic that fills each grid frame
@@ -43,8 +43,21 @@ class Episode:
     action: npt.NDArray[np.float32]  # (N, A)
     action_names: tuple[str, ...]
     spacemouse: npt.NDArray[np.float32]  # (N, 8) raw axes + buttons, held
-    images: dict[str, ImagePlan]  # role -> plan
+    images: dict[str, ImagePlan]  # feature key (observation.images.NAME, observation.tactile.NAME) -> plan
+    state_names: tuple[str, ...] = STATE_NAMES  # joints, gripper width, and the end-effector pose where known
+    extras: dict[str, tuple[npt.NDArray[np.float32], tuple[str, ...]]] = field(default_factory=dict)  # key ->
+    # ((N, D) values, names): observation.wrench, observation.effort
+    arrays: dict[str, tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]] = field(default_factory=dict)
+    # non-image tactile views: feature key -> ((N, *shape) values on the grid, (N,) message of each)
     meta: dict[str, Any] = field(default_factory=dict)  # stream summaries, notes, operator, success, ...
+
+    def mapping_topic(self, key: str) -> str | None:
+        """The topic a feature key came from, per the recorded mapping."""
+        m = self.mapping
+        name = key.rsplit(".", 1)[-1]
+        section = "tactile" if key.startswith("observation.tactile.") else "cameras"
+        return (m.get(section) or {}).get(name) or (m.get("roles") or {}).get(
+            f"tactile_{name}" if section == "tactile" else name)
 
     @property
     def length(self) -> int:

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.roles import TACTILE_PREFIX
+
 
 @dataclass(frozen=True)
 class GateParams:
@@ -58,12 +60,31 @@ def frame_delta(prev: npt.NDArray[np.uint8], cur: npt.NDArray[np.uint8]) -> floa
     return float(cv2.norm(prev, cur, cv2.NORM_L1)) / (prev.size * 255.0)
 
 
+HOLD_MAX = 3
+REPEAT_RULE: dict[str, Any] = {
+    "rule": "hold", "max_steps": HOLD_MAX,
+    "text": "a grid step whose tactile frame repeats the previous step's (the sensor delivered no new frame: "
+            "slower than the grid, or a dropped frame) holds that view's last measured delta, for up to "
+            f"{HOLD_MAX} steps in a row; a longer stall reads 0",
+}
+
+
+TAXEL_SCALE = 1.0
+
+
+def array_delta(prev: npt.NDArray[Any], cur: npt.NDArray[Any], scale: float = TAXEL_SCALE) -> float:
+    """delta of a non-image tactile sensor (taxel grid, magnetometer skin): mean |cur - prev| / scale, in the
+    sensor's own units (scale 1): the paper's m and s, made for 8-bit images, do not carry over, so its gate
+    constants come from `tactool gate calibrate` (the image formula's 255 is the same kind of scale)."""
+    if prev.shape != cur.shape:
+        raise ValueError(f"tactile arrays differ in shape: {prev.shape} vs {cur.shape}")
+    return float(np.abs(cur.astype(np.float64) - prev.astype(np.float64)).mean()) / scale
+
+
 def deltas(frames: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64]:
-    """(T,H,W,C) uint8 -> (T,) delta_t with delta_0 = 0."""
-    out = np.zeros(len(frames), dtype=np.float64)
-    for t in range(1, len(frames)):
-        out[t] = frame_delta(frames[t - 1], frames[t])
-    return out
+    """(T,H,W,C) uint8 -> (T,) delta_t with delta_0 = 0 and the repeat rule (REPEAT_RULE)."""
+    state = GateState()
+    return np.array([state.delta("view", f) for f in frames], dtype=np.float64)
 
 
 def gate(rho: npt.ArrayLike, params: GateParams = GateParams()) -> npt.NDArray[np.float64]:
@@ -82,44 +103,66 @@ class GateState:
 
     `resize` (e.g. 224) computes delta on frames resized to resize x resize, as the authors' code does;
     None computes on the raw frames.
+
+    A frame identical to the view's previous one is a repeat, not a measurement: a sensor slower than the
+    grid (a 25 Hz GelSight Mini on a 30 Hz grid repeats one frame in six) or a dropped frame. Its delta of 0
+    would close the gate in the middle of a contact, so the view's last measured delta is held instead
+    (REPEAT_RULE). A real sensor's noise makes two of its frames never bit-identical; lossy video, whose
+    repeats differ by codec noise, falls outside the rule.
     """
 
     def __init__(self, params: GateParams = GateParams(), resize: int | None = None) -> None:
         self.params = params
         self.resize = resize
         self._prev: dict[str, npt.NDArray[np.uint8]] = {}
+        self._last: dict[str, float] = {}  # per view: the last measured delta
+        self._repeats: dict[str, int] = {}  # per view: repeated frames in a row
 
-    def _prep(self, frame: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-        if self.resize is None:
+    def _prep(self, frame: npt.NDArray[Any]) -> npt.NDArray[Any]:
+        if self.resize is None or frame.dtype != np.uint8:
             return frame
         import cv2
 
         return np.asarray(cv2.resize(frame, (self.resize, self.resize), interpolation=cv2.INTER_AREA))
 
-    def delta(self, side: str, frame: npt.NDArray[np.uint8] | None) -> float:
+    def delta(self, side: str, frame: npt.NDArray[Any] | None) -> float:
         """delta of `side` against its previous frame; 0 for the first frame (or when the side is absent)."""
         if frame is None:
             return 0.0
         cur = self._prep(frame)
         prev = self._prev.get(side)
         self._prev[side] = cur
-        return 0.0 if prev is None else frame_delta(prev, cur)
+        if prev is None:
+            return 0.0
+        d = frame_delta(prev, cur) if cur.dtype == np.uint8 else array_delta(prev, cur)
+        if d == 0.0:  # the same frame again (the L1 norm is 0 only for identical frames)
+            n = self._repeats[side] = self._repeats.get(side, 0) + 1
+            return self._last.get(side, 0.0) if n <= HOLD_MAX else 0.0
+        self._repeats[side] = 0
+        self._last[side] = d
+        return d
 
     def step(self, left: npt.NDArray[np.uint8] | None,
              right: npt.NDArray[np.uint8] | None) -> tuple[float, float, float, float]:
-        """-> (delta_left, delta_right, rho, g) for this step."""
-        dl = self.delta("left", left)
-        dr = self.delta("right", right)
-        rho = max(dl, dr)
-        return dl, dr, rho, float(gate(rho, self.params))
+        """-> (delta_left, delta_right, rho, g) for this step of a two-sensor rig."""
+        (dl, dr), rho, g = self.step_views({"left": left, "right": right})
+        return dl, dr, rho, g
+
+    def step_views(self, frames: Mapping[str, npt.NDArray[Any] | None]
+                   ) -> tuple[tuple[float, ...], float, float]:
+        """-> (delta per view in the order of `frames`, rho = their max, g) for this step; rho = 0 without
+        a view."""
+        ds = tuple(self.delta(name, f) for name, f in frames.items())
+        rho = max(ds, default=0.0)
+        return ds, rho, float(gate(rho, self.params))
 
 
 @dataclass
 class Gated:
     """One grid frame with its contact gate: delta per tactile view, rho (their max) and g."""
 
-    images: dict[str, npt.NDArray[np.uint8]]  # role -> (H, W, 3) uint8 RGB
-    delta: tuple[float, float]
+    images: dict[str, npt.NDArray[Any]]  # feature key -> (H, W, 3) uint8 RGB; a taxel view's float32 values
+    delta: tuple[float, ...]  # one per tactile view, in the frame's order
     rho: float
     gate: float
 
@@ -134,10 +177,15 @@ class GateStage:
     resize: int | None = None
     seconds: float = 0.0
 
-    def __call__(self, frames: Iterable[dict[str, npt.NDArray[np.uint8]]]) -> Iterator[Gated]:
+    def __call__(self, frames: Iterable[dict[str, npt.NDArray[np.uint8]]],
+                 arrays: Mapping[str, tuple[npt.NDArray[np.float32], Any]] | None = None) -> Iterator[Gated]:
+        """`arrays`: the non-image tactile views, feature key -> ((N, *shape) values on the grid, ...); their
+        values join each frame (after the image views) and the gate."""
         state = GateState(self.params, self.resize)
-        for fr in frames:
+        for k, fr in enumerate(frames):
+            if arrays:
+                fr = {**fr, **{key: v[0][k] for key, v in arrays.items()}}
             t0 = time.thread_time()
-            dl, dr, r, g = state.step(fr.get("tactile_left"), fr.get("tactile_right"))
+            ds, r, g = state.step_views({key: v for key, v in fr.items() if key.startswith(TACTILE_PREFIX)})
             self.seconds += time.thread_time() - t0
-            yield Gated(fr, (dl, dr), r, g)
+            yield Gated(fr, ds, r, g)

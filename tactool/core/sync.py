@@ -160,3 +160,18 @@ def unwrapped_rotvecs(rotations: Rotation) -> npt.NDArray[np.float64]:
         cands = out[i] + turns * (out[i] / angle[i])
         out[i] = cands[int(np.argmin(np.linalg.norm(cands - out[i - 1], axis=1)))]
     return out
+
+
+def window_mean(times_ns: npt.NDArray[np.int64], values: npt.NDArray[np.float64], grid_ns: npt.NDArray[np.int64],
+                period_ns: int) -> npt.NDArray[np.float64]:
+    """(M, D) samples -> (N, D): at each grid time t the mean of the samples in (t - period, t], for streams
+    faster than the grid (a 1 kHz force/torque sensor: every sample counts, none is picked); where that window
+    is empty (a slower stream), linear interpolation."""
+    order = np.argsort(times_ns, kind="stable")
+    t, v = times_ns[order], values[order]
+    csum = np.vstack([np.zeros((1, v.shape[1])), np.cumsum(v, axis=0)])
+    hi = np.searchsorted(t, grid_ns, side="right")
+    lo = np.searchsorted(t, grid_ns - period_ns, side="right")
+    n = (hi - lo)[:, None]
+    mean = (csum[hi] - csum[lo]) / np.maximum(n, 1)
+    return np.where(n > 0, mean, interpolate(times_ns, values, grid_ns))

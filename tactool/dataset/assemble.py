@@ -34,7 +34,11 @@ def comparable(features: dict[str, Any]) -> dict[str, Any]:
 
 def check_compatible(root: Path, manifest: dict[str, Any], settings: ConversionSettings) -> None:
     """New episodes must be made as the dataset's were, or its gate and phases would mean two things."""
-    diff = differences(from_manifest(manifest), settings.recorded_json(), "in the dataset", skip_unknown=True)
+    now = settings.recorded_json()
+    if now.get("action_mode") == "auto":  # resolved per log; the episodes' features must match the dataset's
+        now.pop("action_mode")
+    diff = differences({k: v for k, v in from_manifest(manifest).items() if k in now}, now, "in the dataset",
+                       skip_unknown=True)
     if diff:
         raise DatasetError(f"{root}: --append: this run's settings differ from the dataset's ({'; '.join(diff)}); "
                            "use the dataset's settings or convert into a new dataset")

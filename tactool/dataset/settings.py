@@ -24,9 +24,13 @@ class ConversionSettings:
     crf: int | None = None
     phases: PhaseParams = field(default_factory=PhaseParams)
     sync: SyncSettings = field(default_factory=SyncSettings)
-    action_mode: str = "ee-next"
+    action_mode: str = "auto"
+    robot_type: str | None = None  # info.json's robot_type; None: what the log says (its driver), else "unknown"
     # what decides an episode beyond the writer: the mapping file's content, a forced task, salvage
     mapping_sha256: str | None = None
+    urdf_sha256: str | None = None  # the URDF whose forward kinematics give the end-effector pose
+    ee_link: str | None = None
+    extras: tuple[str, ...] = ()  # kept of the robot state beyond the joints (wrench, effort)
     task: str | None = None
     salvage: bool = False
 
@@ -39,7 +43,10 @@ class ConversionSettings:
             "gate": self.gate.to_dict(), "gate_resize": self.gate_resize,
             "tactile_storage": self.tactile_storage, "vcodec": self.vcodec, "crf": self.crf,
             "phases": self.phases.to_dict(), "sync": self.sync.to_dict(), "action_mode": self.action_mode,
+            **({"robot_type": self.robot_type} if self.robot_type is not None else {}),
             "mapping_sha256": self.mapping_sha256, "task": self.task, "salvage": self.salvage,
+            **({"urdf_sha256": self.urdf_sha256, "ee_link": self.ee_link} if self.urdf_sha256 else {}),
+            **({"extras": list(self.extras)} if self.extras else {}),
         })
 
     def recorded_json(self) -> dict[str, Any]:

@@ -23,9 +23,9 @@ import numpy.typing as npt
 
 import tactool
 from tactool.core.episode import STATE_NAMES, Episode
-from tactool.core.gate import Gated, GateParams, gate
+from tactool.core.gate import REPEAT_RULE, Gated, GateParams, gate
 from tactool.core.phases import PhaseParams
-from tactool.core.roles import FEATURE_KEY, FPS, IMAGE_ROLES
+from tactool.core.roles import is_tactile_key
 from tactool.dataset import assemble as merge
 from tactool.dataset import lerobot_compat
 from tactool.dataset import meta as ds_meta
@@ -35,9 +35,9 @@ from tactool.dataset.schema import (
     CONTACT_DELTA,
     CONTACT_GATE,
     CONTACT_RHO,
-    ROBOT_TYPE,
     SPACEMOUSE,
     STATE,
+    UNKNOWN_ROBOT,
     TactileStorage,
     build_features,
 )
@@ -95,10 +95,11 @@ class ShardWriter:
         self.settings = settings
         self._rgb = encoder_config(options) if rgb is None else rgb
         self.features: dict[str, Any] | None = None  # an episode whose features differ is refused
+        self.action_mode: str | None = None  # as the first episode resolved --action auto
         self.staged: dict[str, dict[str, Any]] = {}  # sha256 -> shard.json of the finished shards
         self._pool = ThreadPoolExecutor(max_workers=1)  # hashing overlaps with encoding
 
-    def _create(self, root: Path, features: dict[str, dict[str, Any]]) -> Any:
+    def _create(self, root: Path, features: dict[str, dict[str, Any]], robot_type: str) -> Any:
         lerobot_compat.quiet_encoders()
         n_videos = sum(1 for f in features.values() if f["dtype"] == "video")
         # All videos encode at once, one encoder each: sharing the cores among them beats every encoder
@@ -107,8 +108,8 @@ class ShardWriter:
         threads = self.opts.encoder_threads or max(1, cores // max(1, n_videos))
         cls = lerobot_compat.dataset_class()
         return cls.create(
-            repo_id=f"local/{self.out.name}", fps=FPS, features=features, root=root,
-            robot_type=ROBOT_TYPE, use_videos=True, video_backend=lerobot_compat.video_backend(),
+            repo_id=f"local/{self.out.name}", fps=self.settings.sync.fps, features=features, root=root,
+            robot_type=robot_type, use_videos=True, video_backend=lerobot_compat.video_backend(),
             rgb_encoder=self._rgb, streaming_encoding=True, encoder_threads=threads,
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
         )
@@ -119,7 +120,7 @@ class ShardWriter:
         Returns the shard and its shard.json. `digest` is the log's (size, sha256) when the caller hashed it
         already."""
         rho = np.zeros(ep.length)
-        delta = np.zeros((ep.length, 2))
+        delta = np.zeros((ep.length, sum(1 for k in [*ep.images, *ep.arrays] if is_tactile_key(k))))
         started = time.perf_counter()
         hashed = self._pool.submit(sha256_of, ep.source_path) if digest is None else None  # overlaps encoding
         tmp = self.stage.new_tmp()
@@ -129,14 +130,16 @@ class ShardWriter:
             for k, gf in enumerate(frames):
                 if k == 0:
                     feats = self._check_features(ep, gf.images)
-                    ds = self._create(tmp, feats)
+                    ds = self._create(tmp, feats, self.robot_type(ep))
                 delta[k] = gf.delta
                 rho[k] = r = gf.rho
                 g = gf.gate
-                frame: dict[str, Any] = {FEATURE_KEY[role]: img for role, img in gf.images.items()}
+                frame: dict[str, Any] = {k: v.reshape(-1) if k in ep.arrays else v for k, v in gf.images.items()}
                 frame[STATE] = ep.state[k]
                 frame[ACTION] = ep.action[k]
                 frame[SPACEMOUSE] = ep.spacemouse[k]
+                for key, (values, _) in ep.extras.items():
+                    frame[key] = values[k]
                 if CONTACT_RHO in feats:
                     frame[CONTACT_DELTA] = delta[k].astype(np.float32)
                     frame[CONTACT_RHO] = np.array([r], dtype=np.float32)
@@ -159,15 +162,22 @@ class ShardWriter:
                 raise DatasetError(f"{ep.source_path}: cannot read it for its sha256: {err}") from err
             raise
         record = self._episode_record(ep, rho, delta, time.perf_counter() - started)
-        meta = {"sha256": sha, "size_bytes": size, "features": merge.comparable(feats), "record": record}
+        meta = {"sha256": sha, "size_bytes": size, "features": merge.comparable(feats), "record": record,
+                "action_mode": ep.meta.get("action_mode")}
         write_json(tmp / SHARD_META, meta)
         shard = self.stage.keep_shard(tmp, sha)
         self.staged[sha] = meta
         return shard, meta
 
+    def robot_type(self, ep: Episode) -> str:
+        """--robot-type, else what the log says (its driver), else "unknown"."""
+        return self.settings.robot_type or str(ep.meta.get("robot_type") or UNKNOWN_ROBOT)
+
     def _check_features(self, ep: Episode, fr: dict[str, npt.NDArray[np.uint8]]) -> dict[str, dict[str, Any]]:
-        shapes = {r: tuple(int(x) for x in fr[r].shape) for r in IMAGE_ROLES if r in fr}
-        feats = build_features(shapes, ep.action_names, self.opts.tactile_storage)  # type: ignore[arg-type]
+        shapes = {k: tuple(int(x) for x in fr[k].shape) for k in ep.images}
+        feats = build_features(shapes, ep.action_names, self.opts.tactile_storage,  # type: ignore[arg-type]
+                               ep.state_names, {k: names for k, (_, names) in ep.extras.items()},
+                               {k: tuple(int(x) for x in v.shape[1:]) for k, (v, _) in ep.arrays.items()})
         have = merge.comparable(feats)
         if self.features is not None and have != self.features:
             diff = sorted({k for k in have.keys() | self.features.keys() if have.get(k) != self.features.get(k)})
@@ -186,16 +196,19 @@ class ShardWriter:
             "source": {"path": str(ep.source_path), "format": ep.source_format},
             "task": ep.task,
             "length": ep.length,
-            "duration_s": ep.length / FPS,
+            "duration_s": ep.length / self.settings.sync.fps,
             "grid_start_ns": int(ep.grid_ns[0]),
             "mapping": ep.mapping,
             "success": ep.meta.get("success"),
             "operator": ep.meta.get("operator"),
             "notes": ep.meta.get("notes", []),
+            **({"left_out": ep.meta["left_out"]} if ep.meta.get("left_out") else {}),
             **({"salvaged": ep.meta["salvaged"]} if "salvaged" in ep.meta else {}),
-            "streams": {role: {"topic": p.topic, "msgtype": p.msgtype, "encoding": p.encoding,
+            **({"tactile_arrays": {k: {"topic": ep.mapping_topic(k), "shape": list(v.shape[1:])}
+                                   for k, (v, _) in ep.arrays.items()}} if ep.arrays else {}),
+            "streams": {p.role: {"topic": p.topic, "msgtype": p.msgtype, "encoding": p.encoding,
                                "stamps": p.stamp_source, "stamps_reason": p.stamp_reason, **p.quality}
-                        for role, p in ep.images.items()},
+                        for p in ep.images.values()},
             "sync": {"skew_ms_mean": float(skew.mean()), "skew_ms_p95": float(np.percentile(skew, 95)),
                      "skew_ms_max": float(skew.max()),
                      "skew_ms": np.round(skew, 3).tolist()},
@@ -258,6 +271,8 @@ class DatasetWriter(ShardWriter):
     def add(self, shard: Path, meta: dict[str, Any], path: Path) -> dict[str, Any]:
         """Give a finished shard the next place in the dataset (`path`: its log); returns its record."""
         index = self.base_episodes + len(self.order)
+        if self.action_mode is None:
+            self.action_mode = meta.get("action_mode")
         if self.features is None:
             self.features = meta["features"]
         elif meta["features"] != self.features:
@@ -304,8 +319,9 @@ class DatasetWriter(ShardWriter):
             "created_utc": now,
             "gate": self._gate_section(),
             "sync": self.settings.sync.to_dict(),
-            "state_names": list(STATE_NAMES),
-            "action": {"mode": self.settings.action_mode, "names": (self.features or {}).get(ACTION, {}).get("names")},
+            "state_names": (self.features or {}).get(STATE, {}).get("names") or list(STATE_NAMES),
+            "action": {"mode": self.action_mode or self.settings.action_mode,
+                       "names": (self.features or {}).get(ACTION, {}).get("names")},
             "tactile_storage": self.opts.tactile_storage,
             "video": {"vcodec": self.opts.vcodec, "crf": self.opts.crf},
             "sources": self.sources,
@@ -317,7 +333,7 @@ class DatasetWriter(ShardWriter):
         sec: dict[str, Any] = {
             "params": self.opts.gate.to_dict(), "computed_from": "raw tactile frames at ingest",
             "resolution": "raw" if (n := self.opts.gate_resize) is None else f"{n}x{n}",
-            "phases": self.opts.phases.to_dict(),
+            "repeats": REPEAT_RULE, "phases": self.opts.phases.to_dict(),
         }
         if self.opts.gate_calibration is not None:
             sec["calibration"] = self.opts.gate_calibration

@@ -11,15 +11,25 @@ from tactool.decode.registry import (
     normalize_msgtype,
     supported_types,
 )
-from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
+from tactool.decode.types import (
+    ArraySample,
+    ImageMeta,
+    JointSample,
+    JoySample,
+    RobotSample,
+    TwistSample,
+    WrenchSample,
+)
 
 __all__ = [
+    "ArraySample",
     "ImageMeta",
     "JointSample",
     "JoySample",
     "MessageError",
     "RobotSample",
     "TwistSample",
+    "WrenchSample",
     "decode_image",
     "decode_lowdim",
     "header_stamp_ns",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
@@ -10,10 +11,18 @@ import numpy.typing as npt
 
 from tactool.decode import image, robot
 from tactool.decode.check import INT64_MAX, MessageError, get, integer, show
-from tactool.decode.types import ImageMeta, JointSample, JoySample, RobotSample, TwistSample
+from tactool.decode.types import (
+    ArraySample,
+    ImageMeta,
+    JointSample,
+    JoySample,
+    RobotSample,
+    TwistSample,
+    WrenchSample,
+)
 
-LowDim = RobotSample | JointSample | TwistSample | JoySample
-LowDimKind = Literal["robot", "joint", "twist", "joy"]
+LowDim = RobotSample | JointSample | TwistSample | JoySample | WrenchSample | ArraySample
+LowDimKind = Literal["robot", "joint", "twist", "joy", "wrench", "array"]
 
 # tactool's own folder records (see tactool/sources/folder.py); decoded by duck typing so that decode does not
 # depend on sources.
@@ -63,10 +72,16 @@ _LOWDIM: dict[str, tuple[LowDimKind, Callable[[Any], LowDim]]] = {
     "geometry_msgs/msg/Twist": ("twist", robot.twist),
     "geometry_msgs/msg/TwistStamped": ("twist", robot.twist),
     "sensor_msgs/msg/Joy": ("joy", robot.joy),
+    "geometry_msgs/msg/Wrench": ("wrench", robot.wrench),
+    "geometry_msgs/msg/WrenchStamped": ("wrench", robot.wrench_stamped),
+    **{f"std_msgs/msg/{name}": ("array", partial(robot.multi_array, what=name))
+       for name in ("Float32MultiArray", "Float64MultiArray", "Int16MultiArray", "Int32MultiArray")},
     "tactool/RobotSample": ("robot", _own(RobotSample)),
     "tactool/JointSample": ("joint", _own(JointSample)),
     "tactool/TwistSample": ("twist", _own(TwistSample)),
     "tactool/JoySample": ("joy", _own(JoySample)),
+    "tactool/WrenchSample": ("wrench", _own(WrenchSample)),
+    "tactool/ArraySample": ("array", _own(ArraySample)),
 }
 
 

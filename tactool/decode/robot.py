@@ -1,4 +1,5 @@
-"""Low-dimensional messages -> numpy records: FrankaState, JointState, Twist(Stamped), Joy.
+"""Low-dimensional messages -> numpy records: FrankaState, JointState, Twist(Stamped), Joy, Wrench(Stamped) and
+the std_msgs MultiArrays.
 
 Field names differ between ROS1 franka_ros (tau_J, O_T_EE) and ROS2 (lower case), so fields are looked up
 under both spellings.
@@ -6,13 +7,14 @@ under both spellings.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from tactool.decode.check import MessageError, get, number, numeric_array, show
-from tactool.decode.types import JointSample, JoySample, RobotSample, TwistSample
+from tactool.decode.check import MessageError, get, integer, number, numeric_array, show
+from tactool.decode.types import ArraySample, JointSample, JoySample, RobotSample, TwistSample, WrenchSample
 
 F64 = npt.NDArray[np.float64]
 INT32 = np.iinfo(np.int32)
@@ -85,23 +87,37 @@ def pose_matrix(pose: Any, what: str = "pose") -> F64:
     return _finite(t, what)
 
 
+def _wrench_values(w: Any, what: str) -> F64:
+    """geometry_msgs/Wrench -> (6,) force then torque; NaN/inf kept (callers decide)."""
+    force, torque = get(w, "force", what), get(w, "torque", what)
+    return np.array([*_xyz(force, "xyz", f"{what}.force"), *_xyz(torque, "xyz", f"{what}.torque")],
+                    dtype=np.float64)
+
+
 def franka_state(msg: Any) -> RobotSample:
     return RobotSample(
         q=_vector(get(msg, "q", "FrankaState"), 7, "FrankaState.q"),
         dq=_vector(_field(msg, "dq"), 7, "FrankaState.dq"),
         ee_pose=transform_from_column_major(_field(msg, "O_T_EE", "o_t_ee")),
+        tau=_vector(_field(msg, "tau_J", "tau_j"), 7, "FrankaState.tau_J"),
+        wrench=_vector(_field(msg, "O_F_ext_hat_K", "o_f_ext_hat_k"), 6, "FrankaState.O_F_ext_hat_K"),
     )
 
 
 def franka_robot_state(msg: Any) -> RobotSample:
-    """franka_ros2's FrankaRobotState: joint state and end-effector pose as nested standard messages."""
+    """franka_ros2's FrankaRobotState: joint state (effort = tau_J), end-effector pose and external wrench as
+    nested standard messages."""
     joints = get(msg, "measured_joint_state", "FrankaRobotState")
     what = "FrankaRobotState.measured_joint_state"
     pose = _field(msg, "o_t_ee", "O_T_EE")
+    wrench = _field(msg, "o_f_ext_hat_k", "O_F_ext_hat_K")
     return RobotSample(
         q=_vector(get(joints, "position", what), 7, f"{what}.position"),
         dq=_vector(getattr(joints, "velocity", None), 7, f"{what}.velocity"),
         ee_pose=None if pose is None else pose_matrix(getattr(pose, "pose", pose), "FrankaRobotState.o_t_ee"),
+        tau=_vector(getattr(joints, "effort", None), 7, f"{what}.effort"),
+        wrench=None if wrench is None else _wrench_values(getattr(wrench, "wrench", wrench),
+                                                          "FrankaRobotState.o_f_ext_hat_k"),
     )
 
 
@@ -121,7 +137,10 @@ def joint_state(msg: Any) -> JointSample:
     if names and position.size != len(names):
         raise MessageError(f"JointState has {len(names)} names but {position.size} positions")
     velocity = _vector(getattr(msg, "velocity", None), position.size, "JointState.velocity")
-    return JointSample(names=names, position=position, velocity=velocity)
+    effort = _vector(getattr(msg, "effort", None), None, "JointState.effort")
+    if effort is not None and effort.size != position.size:
+        raise MessageError(f"JointState.effort has {effort.size} values but JointState.position {position.size}")
+    return JointSample(names=names, position=position, velocity=velocity, effort=effort)
 
 
 def twist(msg: Any) -> TwistSample:
@@ -140,3 +159,38 @@ def joy(msg: Any) -> JoySample:
                          or buttons.min() < INT32.min or buttons.max() > INT32.max):
         raise MessageError(f"Joy.buttons holds values that are not int32 ({show(buttons.tolist())})")
     return JoySample(axes=axes, buttons=buttons.astype(np.int32))
+
+
+def wrench(msg: Any) -> WrenchSample:
+    """geometry_msgs/Wrench."""
+    return WrenchSample(wrench=_finite(_wrench_values(msg, "Wrench"), "Wrench"))
+
+
+def wrench_stamped(msg: Any) -> WrenchSample:
+    w = _wrench_values(get(msg, "wrench", "WrenchStamped"), "WrenchStamped.wrench")
+    return WrenchSample(wrench=_finite(w, "WrenchStamped.wrench"))
+
+
+def _count(value: Any, what: str) -> int:
+    n = integer(value, what)
+    if n < 0:
+        raise MessageError(f"{what} is {n}, expected a count")
+    return n
+
+
+def multi_array(msg: Any, what: str = "MultiArray") -> ArraySample:
+    """std_msgs/*MultiArray: the values after layout.data_offset, shaped by layout.dim when the dim sizes
+    account for exactly those values, else flat (publishers often leave the layout empty or stale)."""
+    layout = get(msg, "layout", what)
+    dims = get(layout, "dim", f"{what}.layout")
+    if isinstance(dims, str | bytes) or not isinstance(dims, list | tuple):
+        raise MessageError(f"{what}.layout.dim is {show(dims)}, expected a list of MultiArrayDimension")
+    sizes = tuple(_count(get(d, "size", f"{what}.layout.dim[{i}]"), f"{what}.layout.dim[{i}].size")
+                  for i, d in enumerate(dims))
+    offset = _count(get(layout, "data_offset", f"{what}.layout"), f"{what}.layout.data_offset")
+    data = numeric_array(get(msg, "data", what), f"{what}.data")
+    if offset > data.size:
+        raise MessageError(f"{what}.layout.data_offset {offset} is beyond the {data.size} values of {what}.data")
+    flat = data[offset:].astype(np.float64)
+    shape = sizes if sizes and math.prod(sizes) == flat.size else (flat.size,)
+    return ArraySample(data=flat, shape=shape)

@@ -25,6 +25,8 @@ class RobotSample:
     dq: npt.NDArray[np.float64] | None  # (7,) joint velocities
     ee_pose: npt.NDArray[np.float64] | None  # (4, 4) base->end-effector transform (row-major numpy matrix)
     gripper_width: float | None = None
+    tau: npt.NDArray[np.float64] | None = None  # (7,) measured joint torques [Nm]
+    wrench: npt.NDArray[np.float64] | None = None  # (6,) external wrench estimate, base frame: fx fy fz tx ty tz
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,7 @@ class JointSample:
     names: tuple[str, ...]
     position: npt.NDArray[np.float64]
     velocity: npt.NDArray[np.float64] | None = None
+    effort: npt.NDArray[np.float64] | None = None  # same length as position
 
 
 @dataclass(frozen=True)
@@ -45,3 +48,18 @@ class TwistSample:
 class JoySample:
     axes: npt.NDArray[np.float64]
     buttons: npt.NDArray[np.int32]
+
+
+@dataclass(frozen=True)
+class WrenchSample:
+    """Force xyz then torque xyz."""
+
+    wrench: npt.NDArray[np.float64]  # (6,)
+
+
+@dataclass(frozen=True)
+class ArraySample:
+    """A MultiArray's values, flat, with the shape its layout gives (taxel grids, magnetometer skins)."""
+
+    data: npt.NDArray[np.float64]  # (n,), n = prod(shape)
+    shape: tuple[int, ...]

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.core.episode import STATE_NAMES
-from tactool.core.roles import FEATURE_KEY, IMAGE_ROLES
+from tactool.core.roles import is_image_key, role_of_key
 from tactool.dataset.publish import building, check_target
 from tactool.dataset.schema import ACTION, CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, SPACEMOUSE, STATE
 from tactool.errors import DatasetError
@@ -137,7 +137,7 @@ def read_episode(root: Path, inf: dict[str, Any], row: dict[str, Any]) -> Source
     arrays: dict[str, F64] = {k: np.asarray(cols[k], dtype=np.float64).reshape(length, -1) for k in keys}
     return SourceEpisode(root=root, index=index, length=length, row=row, task=task, meta=meta,
                          fps=float(inf.get("fps", 30)), cols=arrays, names=float_features(inf),
-                         image_keys={r: FEATURE_KEY[r] for r in IMAGE_ROLES if FEATURE_KEY[r] in feats})
+                         image_keys={role_of_key(k): k for k in feats if is_image_key(k)})
 
 
 def notes_text(meta: dict[str, Any]) -> str | None:

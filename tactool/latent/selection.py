@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tactool.core.roles import key_name, recognised
 from tactool.errors import DatasetError
 
 U8 = npt.NDArray[np.uint8]
@@ -25,7 +26,10 @@ def tactile_keys(root: Path, sides: Sequence[str] = ("left", "right"),
     from tactool.dataset.reader import info
 
     feats = info(root).get("features", {})
-    table = {**DEFAULT_KEYS, **(keys or {})}
+    found = {key_name(k): k for k in recognised(feats)}  # other rigs' and other tools' tactile views
+    if keys is None and tuple(sides) == ("left", "right") and not set(DEFAULT_KEYS.values()) <= set(feats):
+        sides = tuple(found) or sides
+    table = {**DEFAULT_KEYS, **found, **(keys or {})}
     image_keys = [k for k, v in feats.items() if v.get("dtype") in ("video", "image")]
     out: dict[str, str] = {}
     for side in sides:

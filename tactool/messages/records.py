@@ -39,7 +39,10 @@ V_MAX, W_MAX = 0.15, 0.6  # teleop scaling: full deflection commands this ee spe
 class Record:
     """One message. `kind` says what `data` holds:
     image: (H, W, 3) uint8 in `encoding` order; jpeg: bytes; franka: FrankaSample; joints: Joints;
-    twist: (6,) axes; joy: ((6,) axes, (2,) buttons); task: str."""
+    twist: (6,) axes; joy: ((6,) axes, (2,) buttons); task: str;
+    wrench: (6,) float64 fx fy fz tx ty tz (a WrenchStamped);
+    array: float32 array of any shape (a Float32MultiArray, one layout dim per axis; it has no header, so
+    header_ns, seq and frame_id are not written)."""
 
     topic: str
     kind: str

@@ -6,6 +6,7 @@ same fields in lower case, so ROS2 messages use the lower-cased names.
 
 from __future__ import annotations
 
+import math
 from functools import cache
 from typing import Any, Literal
 
@@ -39,6 +40,8 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 TWIST = "geometry_msgs/msg/Twist"
 JOY = "sensor_msgs/msg/Joy"
 STRING = "std_msgs/msg/String"
+WRENCH = "geometry_msgs/msg/WrenchStamped"
+FLOAT32_ARRAY = "std_msgs/msg/Float32MultiArray"
 
 
 def topic_types(compressed: bool) -> dict[str, str]:
@@ -122,6 +125,16 @@ def _fields(rec: Record, ros: Ros) -> tuple[str, dict[str, Any]]:
         return JOY, {"axes": d[0].astype(np.float32), "buttons": d[1].astype(np.int32)}
     if rec.kind == "task":
         return STRING, {"data": d}
+    if rec.kind == "wrench":
+        w = np.asarray(d, np.float64)
+        if w.shape != (6,):
+            raise ValueError(f"wrench record holds shape {w.shape}, expected (6,)")
+        return WRENCH, {"force": w[:3], "torque": w[3:]}
+    if rec.kind == "array":
+        a = np.asarray(d, np.float32)
+        # MultiArrayLayout.msg's convention: dim[i].stride = prod(size[i:]), so dim[0].stride is the total.
+        dims = [(f"dim{i}", n, math.prod(a.shape[i:])) for i, n in enumerate(a.shape)]
+        return FLOAT32_ARRAY, {"dim": dims, "data": np.ascontiguousarray(a).reshape(-1)}
     raise ValueError(f"unknown record kind {rec.kind!r}")
 
 
@@ -134,6 +147,15 @@ def to_rosbags(rec: Record, ros: Ros) -> tuple[str, Any]:
         vec = t["geometry_msgs/msg/Vector3"]
         return msgtype, t[TWIST](linear=vec(*map(float, fields["linear"])),
                                  angular=vec(*map(float, fields["angular"])))
+    if rec.kind == "array":
+        dim = t["std_msgs/msg/MultiArrayDimension"]
+        layout = t["std_msgs/msg/MultiArrayLayout"](dim=[dim(label=lb, size=n, stride=st)
+                                                         for lb, n, st in fields["dim"]], data_offset=0)
+        return msgtype, t[msgtype](layout=layout, data=fields["data"])
+    if rec.kind == "wrench":
+        vec = t["geometry_msgs/msg/Vector3"]
+        fields = {"wrench": t["geometry_msgs/msg/Wrench"](force=vec(*map(float, fields["force"])),
+                                                          torque=vec(*map(float, fields["torque"])))}
     if rec.kind == "franka":
         err = t["franka_msgs/msg/Errors"](**dict.fromkeys(_error_names(), False))
         fields = {**fields, "current_errors": err, "last_motion_errors": err}

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from tactool.core.roles import is_tactile_key
 from tactool.errors import TactoolError
 from tactool.model import checkpoint as ck
 from tactool.model.data import STATE, VIEW_KEYS
@@ -123,9 +124,9 @@ class TactilePolicy:
                                    f"{None if state is None else state.shape}")
         task = self._task(observation)
         rho, g = 0.0, 0.0  # a visual-wam run needs no tactile frames; given, the gate is still reported
-        if observation.get(VIEW_KEYS["left"]) is not None and observation.get(VIEW_KEYS["right"]) is not None:
-            _, _, rho, g = self._gate.step(self._frame(observation, VIEW_KEYS["left"]),
-                                           self._frame(observation, VIEW_KEYS["right"]))
+        views = sorted(k for k in observation if is_tactile_key(k) and observation[k] is not None)
+        if views:  # every tactile view given (rho is their max), as at ingest
+            _, rho, g = self._gate.step_views({k: self._frame(observation, k) for k in views})
         lat = np.stack([self.encoder.encode(frames[v][None])[0] for v in self.cfg.views])  # (V, C, h, w)
         norm = self.run.norm
         ctx = Context(torch.from_numpy(norm.latents(lat))[None].to(self.device),

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.core import phases as phases_mod
-from tactool.core.roles import FEATURE_KEY, IMAGE_ROLES
+from tactool.core.roles import FEATURE_KEY, camera_keys, is_image_key, recognised
 from tactool.dataset import phasefile as phases_io
 from tactool.dataset.reader import episode_meta, episodes_table, float_features, info, manifest, read_columns
 from tactool.dataset.schema import CONTACT_GATE, CONTACT_RHO, STATE
@@ -115,11 +115,18 @@ def dataset_stats(root: Path, phase_params: phases_mod.PhaseParams | None = None
     if tol is None:
         tol = float(((man or {}).get("sync") or {}).get("image_tolerance_ms", 25.0))
     warnings: list[dict[str, Any]] = []
-    present_roles = {r for r in IMAGE_ROLES if FEATURE_KEY[r] in feats}
-    for r in IMAGE_ROLES:
-        if r not in present_roles:
-            warnings.append({"episode_index": None, "kind": "missing_stream",
-                             "message": f"the dataset has no {FEATURE_KEY[r]} ({r})"})
+    images = [k for k in feats if is_image_key(k)]
+    if images and set(images) <= set(FEATURE_KEY.values()):  # the standard rig's streams, some of them missing
+        for r, k in FEATURE_KEY.items():
+            if k not in feats:
+                warnings.append({"episode_index": None, "kind": "missing_stream",
+                                 "message": f"the dataset has no {k} ({r})"})
+    if not camera_keys(feats):
+        warnings.append({"episode_index": None, "kind": "missing_stream",
+                         "message": "the dataset has no camera (observation.images.*)"})
+    if not recognised(feats):
+        warnings.append({"episode_index": None, "kind": "missing_stream",
+                         "message": "the dataset has no tactile view (observation.tactile.*)"})
 
     task_of = {int(e["episode_index"]): str((e.get("tasks") or [""])[0]) for e in eps}
     state_names = numeric.get(STATE, [])

@@ -23,6 +23,11 @@ Timing is a real rig's: jittered 30 Hz capture, a constant clock offset per devi
 transport latency of a few ms to the log time, streams starting within 100 ms of each other, and lost camera
 and tactile frames (`drop_rate`). The tactile frames are calibrated to the Dream-Tac paper's gate
 statistics for peel-cucumber at scale 1 (see `tactool.synth.tactile.Calibration`).
+
+Other rigs (SynthConfig's cameras, camera_hz, tactile, tactile_hz, tactile_type, ft_hz and robot; their
+topics in `tactool.synth.rigs`): up to four cameras, a third tactile finger, other frame rates, magnetometer
+skins instead of gel images, a wrist force/torque sensor, a 6-axis arm or two Panda arms. The defaults write
+the standard rig's logs above; the folder format holds the standard rig only.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from tactool.synth import rigs
 from tactool.synth.config import FORMATS, TASKS, SynthConfig
 from tactool.synth.stream import records
 from tactool.synth.trajectory import EpisodeTruth, Phase, build_script, truth_from_script
@@ -66,11 +72,13 @@ def write_logs(out_dir: Path, cfg: SynthConfig,
         raise FileExistsError(f"{out_dir}: output exists and is not an empty folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     _, writer = WRITERS[cfg.format]
+    rig = rigs.rig_of(cfg)
+    types = rigs.topic_types(rig)
     paths: list[Path] = []
     for ep in range(cfg.episodes):
         path = out_dir / log_name(cfg, ep)
         script = build_script(cfg, ep)
-        writer(path, prefetch(records(script, cfg.scale, cfg.compressed, cfg.drop_rate)), cfg.compressed)
+        writer(path, prefetch(records(script, cfg.scale, rig.compressed, cfg.drop_rate, rig)), types)
         paths.append(path)
         if progress is not None:
             progress(ep + 1, cfg.episodes)

@@ -5,10 +5,12 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass
 
-from tactool.choices import LogFormat, SynthTask, values
+from tactool.choices import LogFormat, SynthRobot, SynthTactileType, SynthTask, values
 
 TASKS: tuple[str, ...] = values(SynthTask)
 FORMATS: tuple[str, ...] = values(LogFormat)
+ROBOTS: tuple[str, ...] = values(SynthRobot)
+TACTILE_TYPES: tuple[str, ...] = values(SynthTactileType)
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,15 @@ class SynthConfig:
     (+1 or -1); the object's ridge presses the gel near its top or its bottom edge accordingly, while it
     looks the same to both cameras; in sustained contact the object goes that way (+y or -y) and stays.
     The task the world model ablation uses (tactile sensing is needed to move right).
+
+    The rig (see tactool.synth.rigs for topics and types): `cameras` (1-4: third_person, wrist, side, top)
+    at `camera_hz`; `tactile` sensors (1-3: left, right, thumb) at `tactile_hz`, as gel images or, with
+    `tactile_type="taxel"`, a magnetometer skin's (4, 4, 3) field changes; a wrist force/torque sensor at
+    `ft_hz` (None: none); `robot` "panda" (FrankaState, joint states, gripper, SpaceMouse), "arm6" (a 6-axis
+    arm's JointState, its commanded targets and a one-joint gripper; `cameras`, `camera_hz` and
+    `compressed` left at their defaults give one compressed wrist camera at 10 Hz) or "bimanual" (two Panda
+    arms as JointState with their targets; `cameras` left at its default gives the third-person camera and
+    both wrist cameras). The defaults are the standard rig.
     """
 
     format: str = "mcap"
@@ -80,6 +91,18 @@ class SynthConfig:
     compressed: bool = False
     drop_rate: float = 0.01
     cue: bool = False
+    cameras: int = 2
+    camera_hz: float = 30.0
+    tactile: int = 2
+    tactile_hz: float = 30.0
+    tactile_type: SynthTactileType = "image"
+    ft_hz: float | None = None
+    robot: SynthRobot = "panda"
+
+    def rig_options(self) -> dict[str, object]:
+        """The rig fields that differ from the standard rig's."""
+        return {name: getattr(self, name) for name, default in RIG_DEFAULTS.items()
+                if getattr(self, name) != default}
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -97,9 +120,39 @@ class SynthConfig:
             raise ValueError(f"scale must be in [0.05, 2], got {self.scale}")
         if not 0.0 <= self.drop_rate < 0.5:
             raise ValueError(f"drop_rate must be in [0, 0.5), got {self.drop_rate}")
+        if self.robot not in ROBOTS:
+            raise ValueError(f"unknown robot {self.robot!r}{_did_you_mean(self.robot, ROBOTS)}; "
+                             f"expected one of {', '.join(ROBOTS)}")
+        if self.tactile_type not in TACTILE_TYPES:
+            raise ValueError(f"unknown tactile_type {self.tactile_type!r}; expected one of "
+                             f"{', '.join(TACTILE_TYPES)}")
+        _check_count("cameras", self.cameras, 4)
+        _check_count("tactile", self.tactile, 3)
+        _check_rate("camera_hz", self.camera_hz, 1.0, 120.0)
+        _check_rate("tactile_hz", self.tactile_hz, 5.0, 240.0)
+        if self.ft_hz is not None:
+            _check_rate("ft_hz", self.ft_hz, 1.0, 2000.0)
+        if self.format == "folder" and (extra := self.rig_options()):
+            listed = ", ".join(f"{k}={v!r}" for k, v in extra.items())
+            raise ValueError(f"format 'folder' holds the standard rig only, not {listed}; write mcap, "
+                             "rosbag1, rosbag2-sqlite3 or rosbag2-mcap instead")
 
     def task_of(self, episode: int) -> str:
         return TASKS[episode % len(TASKS)] if self.task == "mixed" else self.task
+
+
+RIG_DEFAULTS: dict[str, object] = {"cameras": 2, "camera_hz": 30.0, "tactile": 2, "tactile_hz": 30.0,
+                                   "tactile_type": "image", "ft_hz": None, "robot": "panda"}
+
+
+def _check_count(name: str, value: int, most: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+        raise ValueError(f"{name} must be an integer in [1, {most}], got {value!r}")
+
+
+def _check_rate(name: str, value: float, low: float, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low:g}, {high:g}] Hz, got {value!r}")
 
 
 def _did_you_mean(value: str, choices: tuple[str, ...]) -> str:

@@ -1,12 +1,17 @@
-"""The two RealSense views of a tabletop scene that follows the end effector.
+"""The RealSense views of a tabletop scene that follows the end effector.
 
 Third person: a fixed pinhole camera in front of the table; the background (wall, table, floor) is ray-cast
-once per episode and the arm, hand and task object are drawn on a copy per frame. Wrist: a camera on the hand
-looking down along the gripper; the table is a plane, so its view is a homography of a cached top-down table
-map (with the object baked in while it lies on the table), and the fingers are drawn on top. Frames are RGB.
+once per episode and the arm, hand and task object are drawn on a copy per frame. Further fixed cameras
+(`view`) are the same renderer at another pose. Wrist: a camera on the hand looking down along the gripper;
+the table is a plane, so its view is a homography of a cached top-down table map (with the object baked in
+while it lies on the table), and the fingers are drawn on top. A second arm (`Arm`) is drawn in the fixed
+views and has its own wrist view (`arm_wrist`). Frames are RGB.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -57,11 +62,35 @@ def _object_corners(length: float, width: float, xy: F64, yaw: float, z: float) 
     return np.column_stack([rot + xy, np.full(4, z)])
 
 
-class SceneRenderer:
-    """Both camera views of one episode; `third_person(t)` and `wrist(t)` return (H, W, 3) RGB uint8."""
+@dataclass(frozen=True)
+class Arm:
+    """A further Panda in the scene: its base pose in the world, joint positions and gripper width over time
+    [s since the episode start]."""
 
-    def __init__(self, script: Script, scale: float, rng: np.random.Generator) -> None:
+    base: F64  # (4, 4) base -> world
+    q: Callable[[float], F64]
+    width: Callable[[float], float]
+
+    def ee(self, t_s: float) -> F64:
+        return self.base @ panda_fk(self.q(t_s))
+
+
+@dataclass(frozen=True)
+class _View:
+    """A fixed camera: its position, world -> camera rotation and the ray-cast static background."""
+
+    eye: F64
+    rot: F64
+    background: U8
+
+
+class SceneRenderer:
+    """The camera views of one episode; `third_person(t)`, `wrist(t)` and the renderers `view` and
+    `arm_wrist` make return (H, W, 3) RGB uint8."""
+
+    def __init__(self, script: Script, scale: float, rng: np.random.Generator, arms: tuple[Arm, ...] = ()) -> None:
         self.script = script
+        self.arms = arms
         self.w, self.h = frame_size(scale)
         self.k = _intrinsics(self.w, self.h)
         self.scale = scale
@@ -69,7 +98,8 @@ class SceneRenderer:
         self.phase = float(rng.uniform(0.0, 6.0))
         self.eye = np.array([1.55, 0.62 + rng.uniform(-0.02, 0.02), 0.85])
         self.rot = _look_at(self.eye, np.array([0.35, 0.0, 0.18]))
-        self.background = self._cast_background()
+        self.background = self._cast_background(self.eye, self.rot)
+        self.main = _View(self.eye, self.rot, self.background)
         spec = script.spec
         self.colour = tuple(float(c) for c in spec.colour)
         c_idx = min(int(script.phases[1].start_s * 1000), len(script.t) - 1)
@@ -90,32 +120,36 @@ class SceneRenderer:
         self.map_px = np.array([[res, 0.0, MAP_X[0]], [0.0, res, MAP_Y[0]], [0.0, 0.0, 1.0]])
 
     # -- geometry -------------------------------------------------------------------------------------------
-    def _project(self, pts: F64) -> tuple[F64, F64]:
-        pc = (pts - self.eye) @ self.rot.T
+    def _project(self, pts: F64, view: _View | None = None) -> tuple[F64, F64]:
+        eye, rot = (self.eye, self.rot) if view is None else (view.eye, view.rot)
+        pc = (pts - eye) @ rot.T
         z = np.maximum(pc[:, 2], 1e-3)
         return np.column_stack([self.k[0, 0] * pc[:, 0] / z + self.k[0, 2],
                                 self.k[1, 1] * pc[:, 1] / z + self.k[1, 2]]), z
 
-    def _cast_background(self) -> U8:
+    def _cast_background(self, eye: F64, rot: F64) -> U8:
         v, u = np.mgrid[0:self.h, 0:self.w].astype(np.float64)
         rays = np.stack([(u - self.k[0, 2]) / self.k[0, 0], (v - self.k[1, 2]) / self.k[1, 1],
-                         np.ones_like(u)], -1) @ self.rot
+                         np.ones_like(u)], -1) @ rot
         out = np.empty((self.h, self.w, 3))
         # Wall behind the robot (x = -0.6), lit from above.
         out[:] = np.array([205.0, 210.0, 214.0]) * (0.85 + 0.15 * np.clip(1.0 - v / self.h, 0, 1))[..., None]
         with np.errstate(divide="ignore", invalid="ignore"):
-            s_floor = (-0.75 - self.eye[2]) / rays[..., 2]
-            fx = self.eye[0] + s_floor * rays[..., 0]
+            s_floor = (-0.75 - eye[2]) / rays[..., 2]
+            fx = eye[0] + s_floor * rays[..., 0]
             floor = (s_floor > 0) & (fx > -0.6)
             out[floor] = [92.0, 96.0, 100.0]
-            s_tab = -self.eye[2] / rays[..., 2]
-            tx, ty = self.eye[0] + s_tab * rays[..., 0], self.eye[1] + s_tab * rays[..., 1]
+            s_tab = -eye[2] / rays[..., 2]
+            tx, ty = eye[0] + s_tab * rays[..., 0], eye[1] + s_tab * rays[..., 1]
         table = ((s_tab > 0) & (tx > TABLE_X[0]) & (tx < TABLE_X[1]) & (ty > TABLE_Y[0]) & (ty < TABLE_Y[1]))
         out[table] = _wood(tx[table], ty[table], self.phase)
         img = np.clip(out, 0, 255).astype(np.uint8)
-        # Robot base: a dark pedestal at the origin.
-        base, _ = self._project(np.array([[0.0, -0.1, 0.0], [0.0, 0.1, 0.0], [0.0, 0.1, 0.3], [0.0, -0.1, 0.3]]))
-        cv2.fillConvexPoly(img, np.round(base).astype(np.int32), (215, 215, 210), cv2.LINE_AA)
+        view = _View(eye, rot, img)
+        # Robot base: a dark pedestal at the origin (and one under each further arm).
+        pedestal = np.array([[0.0, -0.1, 0.0], [0.0, 0.1, 0.0], [0.0, 0.1, 0.3], [0.0, -0.1, 0.3]])
+        for offset in [None, *(arm.base[:3, 3] for arm in self.arms)]:
+            base, _ = self._project(pedestal if offset is None else pedestal + offset, view)
+            cv2.fillConvexPoly(img, np.round(base).astype(np.int32), (215, 215, 210), cv2.LINE_AA)
         return img
 
     def _wood_map(self) -> U8:
@@ -154,21 +188,45 @@ class SceneRenderer:
 
     # -- views ----------------------------------------------------------------------------------------------
     def third_person(self, t_s: float) -> U8:
+        return self._fixed(self.main, t_s)
+
+    def view(self, eye: F64, target: F64) -> Callable[[float], U8]:
+        """A renderer for a further fixed camera at `eye` looking at `target` (world, m)."""
+        rot = _look_at(eye, target)
+        v = _View(eye, rot, self._cast_background(eye, rot))
+        return lambda t_s: self._fixed(v, t_s)
+
+    def arm_wrist(self, arm: Arm) -> Callable[[float], U8]:
+        """A renderer for the camera on a further arm's hand (it holds nothing)."""
+        def render(t_s: float) -> U8:
+            state, _, _ = self._object_state(t_s, self._ee(t_s))
+            return self._hand_view(arm.ee(t_s), arm.width(t_s), state, holding=False)
+
+        return render
+
+    def _fixed(self, view: _View, t_s: float) -> U8:
         ee = self._ee(t_s)
         width = float(np.interp(t_s, self.script.t, self.script.width))
-        img = self.background.copy()
+        img = view.background.copy()
         _, xy, lift = self._object_state(t_s, ee)
         spec = self.script.spec
         corners = _object_corners(*spec.size, xy, self.script.obj_yaw, lift + 0.5 * spec.height)
-        poly, _ = self._project(corners)
+        poly, _ = self._project(corners, view)
         cv2.fillConvexPoly(img, np.round(poly * 16).astype(np.int32), spec.colour, cv2.LINE_AA, 4)
+        self._draw_arm(img, view, ee, width, None)
+        for arm in self.arms:
+            self._draw_arm(img, view, arm.ee(t_s), arm.width(t_s), arm.base[:3, 3])
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
+
+    def _draw_arm(self, img: U8, view: _View, ee: F64, width: float, base: F64 | None) -> None:
         # The arm as three links (shoulder, elbow above the midpoint, wrist above the hand) and the hand.
         p = ee[:3, 3]
         z_axis = ee[:3, 2]
         wrist = p - 0.21 * z_axis
-        elbow = 0.5 * (np.array([0.0, 0.0, 0.333]) + wrist) + np.array([-0.05, 0.0, 0.28])
-        pts = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.333], elbow, wrist, p - 0.1 * z_axis])
-        px, depth = self._project(pts)
+        root = np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.333]]) + (0.0 if base is None else base)
+        elbow = 0.5 * (root[1] + wrist) + np.array([-0.05, 0.0, 0.28])
+        pts = np.array([root[0], root[1], elbow, wrist, p - 0.1 * z_axis])
+        px, depth = self._project(pts, view)
         thick = [max(1, round(self.k[0, 0] * r / d)) for r, d in zip((0.07, 0.06, 0.055, 0.045), depth[1:],
                                                                          strict=True)]
         q = np.round(px * 16).astype(np.int32)
@@ -177,17 +235,19 @@ class SceneRenderer:
         y_axis = ee[:3, 1]
         fingers = np.array([p - 0.1 * z_axis + s * (width / 2 + 0.01) * y_axis for s in (-1, 1)]
                            + [p + s * (width / 2 + 0.01) * y_axis for s in (-1, 1)])
-        fq, fd = self._project(fingers)
+        fq, fd = self._project(fingers, view)
         fq16 = np.round(fq * 16).astype(np.int32)
         fw = max(1, round(self.k[0, 0] * 0.018 / float(fd.mean())))
         for i in range(2):
             cv2.line(img, tuple(fq16[i]), tuple(fq16[i + 2]), (60, 60, 64), fw, cv2.LINE_AA, 4)
-        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
     def wrist(self, t_s: float) -> U8:
         ee = self._ee(t_s)
         width = float(np.interp(t_s, self.script.t, self.script.width))
         state, _, _ = self._object_state(t_s, ee)
+        return self._hand_view(ee, width, state, holding=state == "held")
+
+    def _hand_view(self, ee: F64, width: float, state: str, holding: bool) -> U8:
         cam = ee @ self.hand_cam  # camera -> world
         world_to_cam = np.linalg.inv(cam)
         # Homography of the plane z = 0: map px -> world (x, y, 0, 1) -> camera -> image.
@@ -201,7 +261,7 @@ class SceneRenderer:
         w, hgt = self.w, self.h
         gap = width / 0.08 * 0.32 * w
         fw = 0.12 * w
-        if state == "held":
+        if holding:
             ow = int(0.5 * gap + 0.06 * w)
             cv2.rectangle(img, (int(w / 2 - ow), int(0.62 * hgt)), (int(w / 2 + ow), hgt), self.colour, -1)
         for sgn in (-1, 1):

@@ -2,13 +2,14 @@
 
 Each sensor is a generator in its own time order; `heapq.merge` interleaves them by log time, so at most one
 frame per stream is alive at a time. Per-stream random generators are keyed by (seed + episode, stream), so a
-stream's content does not depend on the container format or on the other streams.
+stream's content does not depend on the container format or on the other streams. Which streams there are is
+the config's rig (tactool.synth.rigs); without one, the standard rig's.
 """
 
 from __future__ import annotations
 
 import heapq
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import cv2
@@ -29,67 +30,121 @@ from tactool.messages.records import (
     TOPIC_GRIPPER,
     TOPIC_JOINTS,
     TOPIC_JOY,
-    TOPIC_TAC_L,
-    TOPIC_TAC_R,
     TOPIC_TASK,
-    TOPIC_THIRD,
     TOPIC_TWIST,
-    TOPIC_WRIST,
     V_MAX,
     W_MAX,
     FrankaSample,
     Joints,
     Record,
 )
-from tactool.synth import tactile, timing
-from tactool.synth.scene import SceneRenderer
+from tactool.synth import rigs, tactile, timing
+from tactool.synth.config import SynthConfig
+from tactool.synth.rigs import Rig
+from tactool.synth.scene import Arm, SceneRenderer
 from tactool.synth.trajectory import Script
 
 F64 = npt.NDArray[np.float64]
+Render = Callable[[float], Any]
+
 
 def _rng(script: Script, stream: int) -> np.random.Generator:
     return np.random.default_rng([script.rng_seed, stream])
 
 
-def records(script: Script, scale: float, compressed: bool, drop_rate: float) -> Iterator[Record]:
+def records(script: Script, scale: float, compressed: bool, drop_rate: float,
+            rig: Rig | None = None) -> Iterator[Record]:
     """All messages of an episode, in log-time order."""
     yield Record(TOPIC_TASK, "task", script.start_ns, script.start_ns, 0, "", script.spec.text)
-    yield from heapq.merge(*device_streams(script, scale, compressed, drop_rate).values(), key=lambda r: r.log_ns)
+    yield from heapq.merge(*device_streams(script, scale, compressed, drop_rate, rig).values(),
+                           key=lambda r: r.log_ns)
 
 
-def device_streams(script: Script, scale: float, compressed: bool, drop_rate: float) -> dict[str, Iterator[Record]]:
-    """Each device's messages, in its own log-time order, by device: third_person, wrist, tactile_left,
-    tactile_right, robot (franka state and joint states), gripper, spacemouse (twist and joy)."""
+def standard_rig(compressed: bool) -> Rig:
+    return rigs.rig_of(SynthConfig(compressed=compressed))
+
+
+def device_streams(script: Script, scale: float, compressed: bool, drop_rate: float,
+                   rig: Rig | None = None) -> dict[str, Iterator[Record]]:
+    """Each device's messages, in its own log-time order, by device. The standard rig's: third_person,
+    wrist, tactile_left, tactile_right, robot (franka state and joint states), gripper, spacemouse (twist and
+    joy). Other rigs (`rig`, whose `compressed` then applies): each camera by its name, tactile_<name>, ft;
+    arm6: robot (joint states), robot_target, gripper; bimanual: left_arm, right_arm, left_arm_target,
+    right_arm_target."""
+    rig = standard_rig(compressed) if rig is None else rig
     secs, start = script.seconds, script.start_ns
-    scene = SceneRenderer(script, scale, _rng(script, 1))
-    w, h = tactile.frame_size(scale)
-    bank = tactile.noise_bank(h, w, _rng(script, 2))
-    left = tactile.TactileRenderer(script, "left", scale, _rng(script, 3), bank)
-    right = tactile.TactileRenderer(script, "right", scale, _rng(script, 4), bank)
-    cams = [("third_person", TOPIC_THIRD, "camera_third_color_optical_frame", scene.third_person, 10),
-            ("wrist", TOPIC_WRIST, "camera_wrist_color_optical_frame", scene.wrist, 11)]
+    right_arm = rigs.RightArm.of(script, _rng(script, rigs.RIGHT_ARM_KEY)) if rig.robot == "bimanual" else None
+    arms = () if right_arm is None else (Arm(right_arm.base, right_arm.q, right_arm.width),)
+    scene = SceneRenderer(script, scale, _rng(script, 1), arms)
     streams: dict[str, Iterator[Record]] = {}
-    for device, topic, frame_id, render, k in cams:
-        times = timing.stream_times(timing.CAMERA, secs, start, drop_rate, _rng(script, k))
-        streams[device] = _camera(topic, frame_id, render, times, compressed)
-    for device, topic, frame_id, rend, k in [("tactile_left", TOPIC_TAC_L, "xense_left", left, 12),
-                                             ("tactile_right", TOPIC_TAC_R, "xense_right", right, 13)]:
-        times = timing.stream_times(timing.TACTILE, secs, start, drop_rate, _rng(script, k))
-        streams[device] = _images(topic, frame_id, rend.frame, times, "bgr8")
-    robot = timing.stream_times(timing.ROBOT, secs, start, 0.0, _rng(script, 14))
-    streams["robot"] = _robot(script, robot, _rng(script, 15))
-    grip = timing.stream_times(timing.GRIPPER, secs, start, 0.0, _rng(script, 16))
-    streams["gripper"] = _gripper(script, grip)
-    streams["spacemouse"] = _spacenav(script, _rng(script, 17))
+    camera_clock = timing.at(timing.CAMERA, rig.camera_hz)
+    for cam in rig.cameras:
+        render = _view(scene, cam.name, script, arms)
+        times = timing.stream_times(camera_clock, secs, start, drop_rate, _rng(script, cam.times_key))
+        streams[cam.name] = _camera(cam.topic, cam.frame_id, render, times, rig.compressed)
+    if rig.taxel:
+        clock = timing.at(timing.TAXEL, rig.tactile_hz)
+        for tac in rig.tactile:
+            skin = tactile.TaxelRenderer(script, tac.name, _rng(script, tac.render_key))
+            times = timing.stream_times(clock, secs, start, drop_rate, _rng(script, tac.times_key))
+            streams[f"tactile_{tac.name}"] = _arrays(tac.topic, skin.frame, times)
+    else:
+        w, h = tactile.frame_size(scale)
+        bank = tactile.noise_bank(h, w, _rng(script, 2))
+        gels = [tactile.TactileRenderer(script, tac.name, scale, _rng(script, tac.render_key), bank)
+                for tac in rig.tactile]
+        clock = timing.at(timing.TACTILE, rig.tactile_hz)
+        for tac, gel in zip(rig.tactile, gels, strict=True):
+            times = timing.stream_times(clock, secs, start, drop_rate, _rng(script, tac.times_key))
+            streams[f"tactile_{tac.name}"] = _images(tac.topic, tac.frame_id, gel.frame, times, "bgr8")
+    if rig.robot == "panda":
+        robot = timing.stream_times(timing.ROBOT, secs, start, 0.0, _rng(script, 14))
+        streams["robot"] = _robot(script, robot, _rng(script, 15))
+        grip = timing.stream_times(timing.GRIPPER, secs, start, 0.0, _rng(script, 16))
+        streams["gripper"] = _gripper(script, grip)
+        streams["spacemouse"] = _spacenav(script, _rng(script, 17))
+    elif rig.robot == "arm6":
+        streams.update(_arm6_streams(script))
+    else:
+        assert right_arm is not None
+        streams.update(_bimanual_streams(script, right_arm))
+    if rig.ft_hz is not None:
+        times_key, noise_key = rigs.FT_KEYS
+        times = timing.stream_times(timing.at(timing.FT, rig.ft_hz), secs, start, 0.0, _rng(script, times_key))
+        streams["ft"] = _wrench(script, times, _rng(script, noise_key))
     return streams
 
 
-def _images(topic: str, frame_id: str, render: Any, times: timing.StreamTimes, encoding: str) -> Iterator[Record]:
+def _view(scene: SceneRenderer, name: str, script: Script, arms: tuple[Arm, ...]) -> Render:
+    """The renderer of camera `name`: the further fixed cameras look at the workspace from the robot's right
+    (side) and from above (top), each placed with a little jitter of its own."""
+    if name == "third_person":
+        return scene.third_person
+    if name in ("wrist", "left_wrist"):
+        return scene.wrist
+    if name == "right_wrist":
+        return scene.arm_wrist(arms[0])
+    rng = _rng(script, rigs.VIEW_KEYS[name])
+    if name == "side":
+        eye = np.array([0.50 + rng.uniform(-0.03, 0.03), -1.35 + rng.uniform(-0.03, 0.03), 0.62])
+        return scene.view(eye, np.array([0.45, 0.0, 0.12]))
+    eye = np.array([0.70 + rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), 1.45])
+    return scene.view(eye, np.array([0.45, 0.0, 0.0]))
+
+
+def _arrays(topic: str, render: Render, times: timing.StreamTimes) -> Iterator[Record]:
+    # Float32MultiArray has no header: the log time is the only stamp.
+    for i, (t, log) in enumerate(zip(times.capture_s, times.log_ns, strict=True)):
+        yield Record(topic, "array", int(log), 0, i, "", render(float(t)))
+
+
+def _images(topic: str, frame_id: str, render: Render, times: timing.StreamTimes,
+            encoding: str) -> Iterator[Record]:
     for i, (t, hdr, log) in enumerate(zip(times.capture_s, times.header_ns, times.log_ns, strict=True)):
         yield Record(topic, "image", int(log), int(hdr), i, frame_id, render(float(t)), encoding)
 
 
-def _camera(topic: str, frame_id: str, render: Any, times: timing.StreamTimes,
+def _camera(topic: str, frame_id: str, render: Render, times: timing.StreamTimes,
             compressed: bool) -> Iterator[Record]:
     if not compressed:
         yield from _images(topic, frame_id, render, times, "rgb8")
@@ -173,3 +228,136 @@ def _spacenav(script: Script, rng: np.random.Generator) -> Iterator[Record]:
                   (axes[i], buttons[i].astype(np.int32)))
            for n, (i, log) in enumerate(zip(idx_j, log_j, strict=True)))
     yield from heapq.merge(twist, joy, key=lambda r: r.log_ns)
+
+
+# -- other rigs' devices --------------------------------------------------------------------------------------
+
+FT_NORMAL_N = 12.0  # normal force at full contact load [N]
+FT_FRICTION = 0.45  # shear / normal force while sliding
+FT_SLIDE_MS = 0.02  # sliding speed at which friction saturates [m/s]
+FT_LEVER_M = 0.11  # sensor to fingertip contact along the tool axis [m]
+FT_NOISE = (0.06, 0.003)  # std of force [N] and torque [Nm] readings
+
+
+def _wrench(script: Script, times: timing.StreamTimes, rng: np.random.Generator) -> Iterator[Record]:
+    """The wrist force/torque sensor: the object pushes back along the tool while pressed and drags against
+    the hand's motion while stroked (friction opposing the hand's velocity), in the sensor frame (the hand's
+    axes at contact); torques from the lever to the fingertips."""
+    t = times.capture_s
+    grid = np.arange(0.0, script.seconds + 0.01, 0.01)  # the hand's path at 100 Hz: cheap at any F/T rate
+    pos = np.array([panda_fk(q)[:3, 3] for q in script.sample(script.q, grid)])
+    vel = np.gradient(pos, grid, axis=0) if len(grid) > 1 else np.zeros_like(pos)
+    v = np.stack([np.interp(t, grid, vel[:, i]) for i in range(3)], -1)
+    normal = FT_NORMAL_N * script.sample(script.contact, t)
+    speed = np.linalg.norm(v[:, :2], axis=1)
+    drag = FT_FRICTION * normal * np.tanh(speed / FT_SLIDE_MS)
+    f_world = np.zeros((len(t), 3))
+    f_world[:, :2] = -v[:, :2] / np.maximum(speed, 1e-9)[:, None] * drag[:, None]
+    f_world[:, 2] = normal  # the object pushes the hand up
+    c_idx = min(int(script.phases[1].start_s * 1000), len(script.t) - 1)
+    rot = panda_fk(script.q[c_idx])[:3, :3]  # the hand's orientation in contact
+    force = f_world @ rot  # world -> sensor frame: R^T f for each row
+    torque = np.cross(np.array([0.0, 0.0, FT_LEVER_M]), force)
+    wrench = np.hstack([force + rng.normal(0.0, FT_NOISE[0], force.shape),
+                        torque + rng.normal(0.0, FT_NOISE[1], torque.shape)])
+    for i in range(len(t)):
+        yield Record(rigs.TOPIC_FT, "wrench", int(times.log_ns[i]), int(times.header_ns[i]), i, rigs.FT_FRAME,
+                     wrench[i].copy())
+
+
+def _ee_path(script: Script, t_s: F64) -> F64:
+    return np.stack([panda_fk(q) for q in script.sample(script.q, t_s)]) if len(t_s) else np.zeros((0, 4, 4))
+
+
+def _arm6_streams(script: Script) -> dict[str, Iterator[Record]]:
+    """The 6-axis arm's joint states (tracking the script's hand path), the commanded targets (the path a
+    little ahead: the controller lags its command) and its one-joint gripper."""
+    secs, start = script.seconds, script.start_ns
+    times_key, noise_key, target_key, grip_key = rigs.ARM6_KEYS
+    state = timing.stream_times(timing.ROBOT, secs, start, 0.0, _rng(script, times_key))
+    target = timing.stream_times(timing.TARGET, secs, start, 0.0, _rng(script, target_key))
+    grip = timing.stream_times(timing.GRIPPER, secs, start, 0.0, _rng(script, grip_key))
+    return {"robot": _arm6_state(script, state, _rng(script, noise_key)),
+            "robot_target": _arm6_target(script, target),
+            "gripper": _arm6_gripper(script, grip)}
+
+
+TARGET_LEAD_S = 0.03  # how far the command runs ahead of the measured joints
+
+
+def _arm6_state(script: Script, times: timing.StreamTimes, rng: np.random.Generator) -> Iterator[Record]:
+    t = times.capture_s
+    q = rigs.arm6_q(_ee_path(script, t)) + rng.normal(0.0, 2e-5, (len(t), 6))
+    dq = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+    tau = rigs.arm6_effort(q, script.sample(script.contact, t)) + rng.normal(0.0, 0.05, q.shape)
+    for i in range(len(t)):
+        js = Joints(rigs.ARM6_JOINTS, q[i], dq[i], tau[i])
+        yield Record(rigs.TOPIC_ARM6, "joints", int(times.log_ns[i]), int(times.header_ns[i]), i, "", js)
+
+
+def _arm6_target(script: Script, times: timing.StreamTimes) -> Iterator[Record]:
+    t = times.capture_s + TARGET_LEAD_S
+    q = rigs.arm6_q(_ee_path(script, t))
+    dq = np.gradient(q, t, axis=0) if len(t) > 1 else np.zeros_like(q)
+    for i in range(len(t)):
+        js = Joints(rigs.ARM6_JOINTS, q[i], dq[i], np.zeros(0))
+        yield Record(rigs.TOPIC_ARM6_TARGET, "joints", int(times.log_ns[i]), int(times.header_ns[i]), i, "", js)
+
+
+def _arm6_gripper(script: Script, times: timing.StreamTimes) -> Iterator[Record]:
+    width = script.sample(script.width, times.capture_s)
+    vel = script.sample(np.gradient(script.width, script.t), times.capture_s)
+    force = -20.0 * script.sample(script.contact, times.capture_s) * float(script.spec.grasp)
+    for i in range(len(width)):
+        js = Joints(rigs.ARM6_GRIPPER_JOINTS, width[i:i + 1], vel[i:i + 1], force[i:i + 1])
+        yield Record(rigs.TOPIC_ARM6_GRIPPER, "joints", int(times.log_ns[i]), int(times.header_ns[i]), i, "", js)
+
+
+def _bimanual_streams(script: Script, right: rigs.RightArm) -> dict[str, Iterator[Record]]:
+    """Two Panda arms as JointState (7 joints and 2 fingers each) and their commanded targets: the left
+    does the task (the script's motion), the right its mirror image (rigs.RightArm)."""
+    secs, start = script.seconds, script.start_ns
+    out: dict[str, Iterator[Record]] = {}
+    for side in rigs.ARMS:
+        times_key, noise_key, target_key = rigs.BIMANUAL_KEYS[side]
+        state = timing.stream_times(timing.ROBOT, secs, start, 0.0, _rng(script, times_key))
+        out[f"{side}_arm"] = _arm_state(script, side, right, state, _rng(script, noise_key))
+    for side in rigs.ARMS:
+        _, _, target_key = rigs.BIMANUAL_KEYS[side]
+        target = timing.stream_times(timing.TARGET, secs, start, 0.0, _rng(script, target_key))
+        out[f"{side}_arm_target"] = _arm_target(script, side, right, target)
+    return out
+
+
+def _arm_motion(script: Script, side: str, right: rigs.RightArm, t: F64) -> tuple[F64, F64]:
+    """Joint positions (N, 7) and gripper width (N,) of one bimanual arm."""
+    if side == "left":
+        return script.sample(script.q, t), script.sample(script.width, t)
+    return right.q_at(t), right.width_at(t)
+
+
+def _arm_state(script: Script, side: str, right: rigs.RightArm, times: timing.StreamTimes,
+               rng: np.random.Generator) -> Iterator[Record]:
+    t = times.capture_s
+    q, width = _arm_motion(script, side, right, t)
+    q = q + rng.normal(0.0, 2e-6, q.shape)
+    pos = np.hstack([q, np.repeat(width[:, None] / 2, 2, axis=1)])
+    vel = np.gradient(pos, t, axis=0) if len(t) > 1 else np.zeros_like(pos)
+    grip = -20.0 * script.sample(script.contact, t) * float(side == "left" and script.spec.grasp)
+    effort = np.hstack([np.stack([_gravity(x) for x in q]) if len(q) else np.zeros((0, 7)),
+                        np.repeat(grip[:, None] / 2, 2, axis=1)]) + rng.normal(0.0, 0.05, pos.shape)
+    names, topic = rigs.arm_joints(side), rigs.arm_topic(side)
+    for i in range(len(t)):
+        yield Record(topic, "joints", int(times.log_ns[i]), int(times.header_ns[i]), i, "",
+                     Joints(names, pos[i], vel[i], effort[i]))
+
+
+def _arm_target(script: Script, side: str, right: rigs.RightArm, times: timing.StreamTimes) -> Iterator[Record]:
+    t = times.capture_s + TARGET_LEAD_S
+    q, width = _arm_motion(script, side, right, t)
+    pos = np.hstack([q, np.repeat(width[:, None] / 2, 2, axis=1)])
+    vel = np.gradient(pos, t, axis=0) if len(t) > 1 else np.zeros_like(pos)
+    names, topic = rigs.arm_joints(side), rigs.arm_target_topic(side)
+    for i in range(len(t)):
+        yield Record(topic, "joints", int(times.log_ns[i]), int(times.header_ns[i]), i, "",
+                     Joints(names, pos[i], vel[i], np.zeros(0)))

@@ -7,6 +7,9 @@ random fraction of its values (dithered sub-level noise), and the illumination f
 quantised to 1/16 grey applied as floor(shading + level), so pixels whose shading has a high fractional part
 step up first. Both are cheap: the frames for each flicker level are cached, and the noise comes from a bank
 of uniform fields thresholded per frame. Only the contact region is rendered in float.
+
+`TaxelRenderer` is the other kind of fingertip: a magnetometer skin (AnySkin-like) whose 4 x 4 sensing points
+each report the change of the magnetic field (x, y, z) from rest, driven by the same contact signals.
 """
 
 from __future__ import annotations
@@ -75,7 +78,7 @@ class _Gel:
     centre: tuple[float, float]  # imprint centre at rest [px]
     axes: tuple[float, float]  # imprint semi-axes at full load [px]
     load: float  # this finger's share of the grip
-    mirror: float  # +1 left, -1 right: the object moves the other way across the facing gel
+    mirror: float  # +1 left and thumb, -1 right: the object moves the other way across the facing gel
 
 
 def noise_bank(h: int, w: int, rng: np.random.Generator) -> list[U8]:
@@ -222,8 +225,10 @@ def _make_gel(w: int, h: int, s: float, side: str, task: str, rng: np.random.Gen
     centre = (w * rng.uniform(0.42, 0.58), h * rng.uniform(0.42, 0.58))
     _, _, fx, fy = _SURFACE[task]
     axes = (w * fx * rng.uniform(0.26, 0.32), h * fy * rng.uniform(0.24, 0.30))
+    thumb = side == "thumb"  # a third finger: it presses less than the two that grip
+    load = 1.0 if left else float(rng.uniform(0.7, 0.85) if thumb else rng.uniform(0.85, 0.95))
     return _Gel(shade=shade, levels=levels, markers=markers, radius=radius, ink=ink, centre=centre, axes=axes,
-                load=1.0 if left else float(rng.uniform(0.85, 0.95)), mirror=1.0 if left else -1.0)
+                load=load, mirror=1.0 if left or thumb else -1.0)
 
 
 # Per object: correlation length [px at scale 1] and x stretch of the surface relief, and the footprint's
@@ -250,3 +255,59 @@ def _make_texture(s: float, task: str, rng: np.random.Generator) -> tuple[F32, F
     norm = max(float(np.hypot(gx, gy).mean()), 1e-9)
     tiled = [np.tile(a / norm, (3, 3)).astype(np.float32) for a in (gx, gy)]
     return tiled[0], tiled[1], n
+
+
+TAXEL_SHAPE = (4, 4, 3)  # sensing points (rows, columns) x field axes (x, y, z)
+
+
+@dataclass(frozen=True)
+class TaxelCalibration:
+    """Constants of the synthetic magnetometer skin, in mT of field change from the rest reading."""
+
+    noise: float = 0.004  # per reading and axis (the magnetometers' noise floor)
+    drift: float = 0.002  # std of the slow baseline wander over an episode (temperature)
+    press: float = 0.9  # |z| change under the contact's centre at full load
+    spread: float = 0.25  # x / y change of the elastomer pushed outward by the load, at one pitch away
+    shear: float = 0.35  # x / y change at peak stroke speed and full load (the skin dragged by the object)
+    sigma: float = 1.1  # the contact's extent [sensing-point pitches]
+
+
+TAXEL = TaxelCalibration()
+
+
+class TaxelRenderer:
+    """One finger's magnetometer skin; `frame(t)` returns a (4, 4, 3) float32 array and must be called in
+    increasing time. Out of contact it reads its noise and a slow drift; in contact the z field under the
+    imprint grows with the load (as the image renderer's imprint) and x / y follow the stroke's slip."""
+
+    def __init__(self, script: Script, side: str, rng: np.random.Generator) -> None:
+        self.script = script
+        self.rng = rng
+        self.load = 1.0 if side == "left" else float(rng.uniform(0.7, 0.85) if side == "thumb"
+                                                     else rng.uniform(0.85, 0.95))
+        self.mirror = -1.0 if side == "right" else 1.0
+        rows, cols, _ = TAXEL_SHAPE
+        # The contact's centre on the grid; a cued object's ridge presses toward one end, as on the gel.
+        cy = rng.uniform(1.2, 1.8) + script.cue * CUE_OFFSET * rows
+        cx = rng.uniform(1.2, 1.8)
+        yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+        self.dx, self.dy = xx - cx, yy - cy
+        self.weight = np.exp(-(self.dx ** 2 + self.dy ** 2) / (2 * TAXEL.sigma ** 2))
+        self.gain = rng.uniform(0.85, 1.15, TAXEL_SHAPE)  # each magnet and chip differs a little
+        self.baseline = rng.normal(0.0, TAXEL.drift, TAXEL_SHAPE)
+        self.drift_phase = rng.uniform(0.0, 2 * np.pi, TAXEL_SHAPE)
+        # The same slip signal as the gel's surface texture (stroke with stick-slip), normalised to peak 1.
+        self.slip = script.stroke_v * script.stick
+
+    def frame(self, t_s: float) -> F32:
+        sc = self.script
+        load = float(np.interp(t_s, sc.t, sc.contact)) * self.load
+        slip = float(np.interp(t_s, sc.t, self.slip)) * sc.spec.slide
+        w = self.weight * load
+        field = np.empty(TAXEL_SHAPE)
+        field[..., 0] = TAXEL.spread * w * self.dx + 0.35 * self.mirror * TAXEL.shear * slip * w
+        field[..., 1] = TAXEL.spread * w * self.dy + TAXEL.shear * slip * w
+        field[..., 2] = -TAXEL.press * w
+        wander = self.baseline * np.sin(2 * np.pi * 0.05 * t_s + self.drift_phase)
+        out = field * self.gain + wander + self.rng.normal(0.0, TAXEL.noise, TAXEL_SHAPE)
+        return out.astype(np.float32)

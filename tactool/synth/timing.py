@@ -7,6 +7,7 @@ recorder after a transport latency of a few ms; some camera and tactile frames a
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,15 @@ CAMERA = DeviceClock(30.0, 1.5e-3, (-6.0, 6.0), (8.0, 14.0), 1.5, True)
 TACTILE = DeviceClock(30.0, 1.2e-3, (-4.0, 4.0), (3.0, 6.0), 1.0, True)
 ROBOT = DeviceClock(50.0, 0.2e-3, (0.0, 0.0), (0.5, 1.5), 0.3, False)  # stamped by the host's realtime clock
 GRIPPER = DeviceClock(30.0, 0.8e-3, (0.0, 0.0), (0.8, 2.0), 0.4, False)
+# Other rigs' devices (their rates are set per config with `at`).
+TAXEL = DeviceClock(30.0, 0.5e-3, (0.0, 0.0), (1.0, 3.0), 0.5, False)  # a magnetometer skin over USB serial
+FT = DeviceClock(500.0, 0.02e-3, (-1.0, 1.0), (0.3, 0.8), 0.1, False)  # a wrist F/T sensor's own clock
+TARGET = DeviceClock(50.0, 0.5e-3, (0.0, 0.0), (0.2, 0.6), 0.2, False)  # the teleop node's commands, on the host
+
+
+def at(clock: DeviceClock, rate_hz: float) -> DeviceClock:
+    """`clock` sampling at another rate."""
+    return clock if rate_hz == clock.rate_hz else dataclasses.replace(clock, rate_hz=float(rate_hz))
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ the connection header, the ROS2 .msg in the sqlite3 `message_definitions` table 
 plain MCAP file is written with mcap's writer in the ROS2 profile, each schema the ROS2 .msg text of its type
 with its dependencies appended (ros2msg encoding), so mcap_ros2's decoder reads it.
 Chunks are left uncompressed, as `rosbag record` and `ros2 bag record` do by default: the images dominate.
+Each writer registers the topics of `types` (topic -> ROS2 type name: `tactool.synth.rigs.topic_types`), in
+its order, before the first message.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from tactool.messages.records import (
     Record,
 )
 
-Writer = Callable[[Path, Iterable[Record], bool], None]
+Writer = Callable[[Path, Iterable[Record], dict[str, str]], None]
 
 
 def prefetch(recs: Iterable[Record], depth: int = 16) -> Iterator[Record]:
@@ -72,28 +74,27 @@ def prefetch(recs: Iterable[Record], depth: int = 16) -> Iterator[Record]:
         worker.join()
 
 
-def write_rosbag1(path: Path, recs: Iterable[Record], compressed: bool) -> None:
+def write_rosbag1(path: Path, recs: Iterable[Record], types: dict[str, str]) -> None:
     from rosbags.rosbag1 import Writer as Bag1Writer
 
     store = rosmsg.typestore("ros1")
     with Bag1Writer(path) as bag:
         conns = {topic: bag.add_connection(topic, msgtype, typestore=store, callerid=_node(topic))
-                 for topic, msgtype in rosmsg.topic_types(compressed).items()}
+                 for topic, msgtype in types.items()}
         for rec in recs:
             _, data = rosmsg.serialize(rec, "ros1")
             bag.write(conns[rec.topic], rec.log_ns, data)
 
 
 def _rosbag2(storage: str) -> Writer:
-    def write(path: Path, recs: Iterable[Record], compressed: bool) -> None:
+    def write(path: Path, recs: Iterable[Record], types: dict[str, str]) -> None:
         from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Bag2Writer
 
         plugin = StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP
         store = rosmsg.typestore("ros2")
         with Bag2Writer(path, version=9, storage_plugin=plugin) as bag:
-            conns = {topic: bag.add_connection(topic, msgtype, typestore=store)
-                     for topic, msgtype in rosmsg.topic_types(compressed).items()}
+            conns = {topic: bag.add_connection(topic, msgtype, typestore=store) for topic, msgtype in types.items()}
             for rec in recs:
                 _, data = rosmsg.serialize(rec, "ros2")
                 bag.write(conns[rec.topic], rec.log_ns, data)
@@ -101,7 +102,7 @@ def _rosbag2(storage: str) -> Writer:
     return write
 
 
-def write_mcap(path: Path, recs: Iterable[Record], compressed: bool) -> None:
+def write_mcap(path: Path, recs: Iterable[Record], types: dict[str, str]) -> None:
     """A ROS2-profile MCAP as mcap_ros2's writer makes it (ros2msg schemas, CDR messages), with the CDR from
     rosbags' serializer: byte-identical to mcap_ros2's encoder and three times faster on FrankaState."""
     from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
@@ -113,7 +114,7 @@ def write_mcap(path: Path, recs: Iterable[Record], compressed: bool) -> None:
         writer.start(profile=Profile.ROS2, library="tactool-synth")
         channels: dict[str, int] = {}
         schemas: dict[str, int] = {}
-        for topic, msgtype in rosmsg.topic_types(compressed).items():
+        for topic, msgtype in types.items():
             if msgtype not in schemas:
                 schemas[msgtype] = writer.register_schema(msgtype, SchemaEncoding.ROS2,
                                                           rosmsg.msgdef_ros2(msgtype).encode())
@@ -128,9 +129,13 @@ def write_mcap(path: Path, recs: Iterable[Record], compressed: bool) -> None:
 def _node(topic: str) -> str:
     """The publishing node, as `rosbag record` notes it in the connection header."""
     return {"/camera_third": "/camera_third/realsense2_camera", "/camera_wrist": "/camera_wrist/realsense2_camera",
-            "/xense": "/xense_node", "/franka_state_controller": "/franka_control",
-            "/franka_gripper": "/franka_gripper", "/spacenav": "/spacenav", "/task": "/teleop"}.get(
-                "/" + topic.split("/")[1], "/synth")
+            "/camera_side": "/camera_side/realsense2_camera", "/camera_top": "/camera_top/realsense2_camera",
+            "/left_wrist": "/left_wrist/realsense2_camera", "/right_wrist": "/right_wrist/realsense2_camera",
+            "/xense": "/xense_node", "/anyskin": "/anyskin_node", "/ft_sensor": "/ft_sensor_driver",
+            "/franka_state_controller": "/franka_control", "/franka_gripper": "/franka_gripper",
+            "/left_arm": "/left_arm/franka_control", "/right_arm": "/right_arm/franka_control",
+            "/joint_states": "/robot_driver", "/joint_target": "/teleop", "/gripper": "/gripper_driver",
+            "/spacenav": "/spacenav", "/task": "/teleop"}.get("/" + topic.split("/")[1], "/synth")
 
 
 # -- folder format ------------------------------------------------------------------------------------------
@@ -155,7 +160,8 @@ def _write_image(path: Path, rec: Record) -> None:
     path.write_bytes(buf.tobytes())
 
 
-def write_folder(path: Path, recs: Iterable[Record], compressed: bool) -> None:
+def write_folder(path: Path, recs: Iterable[Record], types: dict[str, str]) -> None:
+    """The standard rig's streams in the folder format (`types` is not needed: its layout is fixed)."""
     path.mkdir(parents=False, exist_ok=False)
     stamps: dict[str, list[tuple[int, int, int]]] = {name: [] for name in FOLDER_STREAMS.values()}
     for name in stamps:

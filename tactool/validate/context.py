@@ -12,7 +12,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from tactool.core.roles import FEATURE_KEY
+from tactool.core.roles import tactile_keys
 from tactool.dataset.reader import data_files
 from tactool.dataset.schema import MANIFEST, TACTOOL_META
 from tactool.errors import DatasetError, one_line
@@ -159,9 +159,13 @@ class Ctx:
         except (TypeError, ValueError):
             return None  # the manifest check reports the bad section
 
-    def tactile_keys(self) -> tuple[str, str]:
-        sec = self.gate_section.get("features") or {}
-        return str(sec.get("left", FEATURE_KEY["tactile_left"])), str(sec.get("right", FEATURE_KEY["tactile_right"]))
+    def tactile_keys(self) -> list[str]:
+        """The tactile views the gate was computed from: the gate section's, else the dataset's tactile
+        features."""
+        sec = self.gate_section.get("features")
+        if isinstance(sec, dict) and sec:
+            return [str(v) for v in sec.values()]
+        return tactile_keys(self.features)
 
 
 def read(ctx: Ctx) -> bool:

@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from tactool.core.roles import FEATURE_KEY, FPS, TACTILE_ROLES
+from tactool.core.episode import STATE_NAMES
+from tactool.core.roles import is_frames, is_image_key, is_tactile_key, tactile_keys
 from tactool.dataset.schema import (
     ACTION,
     CONTACT_DELTA,
@@ -19,7 +20,6 @@ from tactool.dataset.schema import (
     EPISODE_META,
     MANIFEST,
     PHASES,
-    ROBOT_TYPE,
     STATE,
     TACTOOL_META,
     TactileStorage,
@@ -37,20 +37,20 @@ def _check_profile(ctx: Ctx) -> None:
     feats = ctx.features
     if ctx.origin_gate:
         ctx.skip(f"{GATE_ONLY}: only the contact features are tactool's")
-        want = {k: v for k, v in build_features({"tactile_left": (1, 1, 3)}, (), "video").items()
+        want = {k: v for k, v in build_features({k: (1, 1, 3) for k in ctx.tactile_keys()}, (), "video").items()
                 if k in (CONTACT_DELTA, CONTACT_RHO, CONTACT_GATE)}
     else:
-        if ctx.info.get("robot_type") != ROBOT_TYPE:
-            ctx.add("error", f"robot_type is {ctx.info.get('robot_type')!r}, not {ROBOT_TYPE!r}", file=INFO)
-        if ctx.fps != FPS:
-            ctx.add("error", f"fps is {ctx.info.get('fps')}, tactool's grid is {FPS}", file=INFO)
-        shapes = {r: tuple(feats[k].get("shape") or ()) for r, k in FEATURE_KEY.items() if k in feats}
-        kinds = {str(feats[FEATURE_KEY[r]].get("dtype")) for r in TACTILE_ROLES if r in shapes}
+        if not isinstance(ctx.info.get("robot_type"), str) or not ctx.info.get("robot_type"):
+            ctx.add("error", f"robot_type is {ctx.info.get('robot_type')!r}, not a name", file=INFO)
+        shapes = {k: tuple(feats[k].get("shape") or ()) for k in feats if is_image_key(k) and is_frames(feats[k])}
+        kinds = {str(feats[k].get("dtype")) for k in shapes if is_tactile_key(k)}
         storage: TactileStorage = "image" if kinds == {"image"} else "video"  # the contract allows either
-        want = build_features(shapes, tuple((feats.get(ACTION) or {}).get("names") or ()), storage)
-        if list((feats.get(ACTION) or {}).get("shape") or []) != [7]:
-            ctx.add("error", f"shape is {(feats.get(ACTION) or {}).get('shape')}, the contract's action is (7,)",
-                    file=INFO, key=ACTION)
+        names = tuple((feats.get(STATE) or {}).get("names") or STATE_NAMES)
+        taxels = {k: tuple(feats[k].get("shape") or ()) for k in feats if is_tactile_key(k) and not is_frames(feats[k])}
+        want = build_features(shapes, tuple((feats.get(ACTION) or {}).get("names") or ()), storage, names,
+                              arrays=taxels)
+        for k in taxels:  # non-image tactile views: flat float32 values named by their place in the sensor
+            want[k] = {**want[k], "names": feats[k].get("names")}
         for key in sorted(set(feats) - set(want) - set(INDEX_COLUMNS)):
             ctx.add("warning", "not part of tactool's profile", file=INFO, key=key)
     for key, spec in want.items():
@@ -132,23 +132,24 @@ def _check_gate_recompute(ctx: Ctx) -> None:
     from tactool.contact.frames_rho import FrameTicker, dataset_deltas
     from tactool.core.gate import gate as gate_fn
 
-    left, right = ctx.tactile_keys()
+    views = ctx.tactile_keys()
     params = ctx.gate_params()
     res = str(ctx.gate_section.get("resolution", "raw"))
     resize = None if res == "raw" else int(res.split("x")[0])
     tick = FrameTicker(sum(int(ctx.meta_rows[e].get("length", 0)) for e in ctx.selected), ctx.tick)
     for e in ctx.selected:
         try:
-            d = dataset_deltas(ctx.root, left, right, ctx.meta_rows[e], resize, tick)
+            d = dataset_deltas(ctx.root, views, ctx.meta_rows[e], resize, tick)
         except DatasetError as err:
-            ctx.add("error", f"cannot recompute: {one_line(str(err))}", episode=e, key=left)
+            ctx.add("error", f"cannot recompute: {one_line(str(err))}", episode=e, key=views[0] if views else None)
             continue
         d[0] = 0.0  # rho_0 = 0, as at ingest
         rho = d.max(axis=1)
         for key, want in ((CONTACT_DELTA, d), (CONTACT_RHO, rho), (CONTACT_GATE, gate_fn(rho, params))):
             x = ctx.column(key, e)
             if x is not None and len(x) == len(want):
-                _differs(ctx, x, want, GATE_TOL, f"differs from the recomputation from {left} and {right}", e, key)
+                _differs(ctx, x, want, GATE_TOL, f"differs from the recomputation from {' and '.join(views)}", e,
+                         key)
 
 
 def _check_phases(ctx: Ctx) -> None:
@@ -205,7 +206,7 @@ def _check_manifest(ctx: Ctx) -> None:
             ctx.add("error", f"gate.features names {key}, which the dataset does not have", file=MANIFEST)
     if ctx.origin_gate:
         return
-    tactile = next((feats[FEATURE_KEY[r]].get("dtype") for r in TACTILE_ROLES if FEATURE_KEY[r] in feats), None)
+    tactile = next((feats[k].get("dtype") for k in tactile_keys(feats) if is_frames(feats[k])), None)
     for what, have, want in (("tactile_storage", man.get("tactile_storage"), tactile),
                              ("state_names", man.get("state_names"), (feats.get(STATE) or {}).get("names")),
                              ("action.names", (man.get("action") or {}).get("names"),

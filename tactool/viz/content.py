@@ -238,15 +238,15 @@ def from_log(path: Path, mapping_file: Path | None = None, diffs: bool = True,
     from tactool.core.episode import SPACEMOUSE_NAMES, STATE_NAMES
     from tactool.core.gate import GateStage
     from tactool.core.phases import PhaseParams, segment
-    from tactool.core.roles import FEATURE_KEY, TACTILE_ROLES
+    from tactool.core.roles import is_tactile_key
     from tactool.logjob import open_job
 
     mfile = mapping_mod.load_mapping_file(mapping_file) if mapping_file else None
     with open_job(path, mapping_file=mfile) as job:
         ep, task = job.episode, job.episode.task
         view = EpisodeView(title=f"{path.name}", length=ep.length, fps=30.0, task=task)
-        blobs: dict[str, list[bytes]] = {r: [] for r in ep.images}
-        diff_blobs: dict[str, list[bytes]] = {r: [] for r in ep.images if r in TACTILE_ROLES}
+        blobs: dict[str, list[bytes]] = {k: [] for k in ep.images}  # feature key -> JPEGs
+        diff_blobs: dict[str, list[bytes]] = {k: [] for k in ep.images if is_tactile_key(k)}
         prev: dict[str, U8] = {}
         rho = np.zeros(ep.length)
         for k, gf in enumerate(GateStage()(job.frames())):
@@ -258,27 +258,27 @@ def from_log(path: Path, mapping_file: Path | None = None, diffs: bool = True,
             rho[k] = gf.rho
             if on_frame is not None:
                 on_frame()
-    for role, b in blobs.items():
-        view.images[entity_name(FEATURE_KEY[role])] = EncodedFrames(b, "image/jpeg")
-    view.diffs = {entity_name(FEATURE_KEY[r]) + "_diff": EncodedFrames(b, "image/jpeg")
-                  for r, b in diff_blobs.items() if b}
+    for key, b in blobs.items():
+        view.images[entity_name(key)] = EncodedFrames(b, "image/jpeg")
+    view.diffs = {entity_name(k) + "_diff": EncodedFrames(b, "image/jpeg") for k, b in diff_blobs.items() if b}
     from tactool.core.gate import gate
 
     view.series["observation.state"] = Series(ep.state.astype(np.float64), list(STATE_NAMES))
     view.series["action"] = Series(ep.action.astype(np.float64), list(ep.action_names))
     view.series["teleop.spacemouse"] = Series(ep.spacemouse.astype(np.float64), list(SPACEMOUSE_NAMES))
     if ep.images:
-        roles = sorted(ep.images)
+        plans = sorted(ep.images.values(), key=lambda p: p.role)
         view.series["sync.skew_ms"] = Series(
-            np.stack([ep.images[r].skew_ns / 1e6 for r in roles], axis=1).astype(np.float64), roles)
-    if any(r in TACTILE_ROLES for r in ep.images):
+            np.stack([p.skew_ns / 1e6 for p in plans], axis=1).astype(np.float64), [p.role for p in plans])
+    if any(is_tactile_key(k) for k in ep.images):
         view.rho = rho
         view.gate = gate(rho)
         view.phase = segment(view.gate, PhaseParams())
     view.meta_text = "```json\n" + json.dumps({"source": str(path), "format": ep.source_format, "task": task,
                                                 "length": ep.length, "mapping": job.mapping,
-                                                "streams": {r: {"topic": p.topic, **{k: v for k, v in p.quality.items()
-                                                                                     if k != "gaps"}}
-                                                            for r, p in ep.images.items()},
+                                                "streams": {p.role: {"topic": p.topic,
+                                                                     **{k: v for k, v in p.quality.items()
+                                                                        if k != "gaps"}}
+                                                            for p in ep.images.values()},
                                                 "notes": ep.meta.get("notes", [])}, indent=1) + "\n```"
     return view
