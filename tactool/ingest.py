@@ -33,6 +33,7 @@ from tactool.decode.types import (
     ImageMeta,
     JointSample,
     JoySample,
+    PoseSample,
     RobotSample,
     TwistSample,
     WrenchSample,
@@ -372,9 +373,10 @@ def build_episode(src: LogSource, mapping: dict[str, Any], task: str, settings: 
                           f"({robot.role} {arm_streams[next(iter(arms))][robot.role].topic}: joint positions of a "
                           "robot tactool has no kinematics for); give the robot's URDF with --urdf, or choose "
                           "--action joint-next")
-    if mode == "target" and (missing := [a or "the arm" for a, arm in arms.items() if arm.target is None]):
-        raise SourceError(src.path, f"--action target needs a joint target topic ({', '.join(missing)} has none; "
-                          "map one as joint_target, or under arms: in a mapping file)")
+    if mode == "target" and (missing := [a or "the arm" for a, arm in arms.items()
+                                         if arm.target is None and arm.target_pose is None]):
+        raise SourceError(src.path, f"--action target needs a joint or pose target topic ({', '.join(missing)} has "
+                          "none; map one as joint_target or pose_target, or under arms: in a mapping file)")
     action, names = _action(mode, arms, grip_cmd, sm, notes)
     return Episode(
         source_path=src.path, source_format=src.format, mapping=mapping, task=task, grid_ns=grid,
@@ -457,6 +459,7 @@ class _Arm:
     pos: npt.NDArray[np.float64] | None  # (N, 3)
     rot: npt.NDArray[np.float64] | None  # (N, 3) unwrapped rotation vectors
     target: npt.NDArray[np.float64] | None  # (N, n) the joint target topic's positions
+    target_pose: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]] | None = None  # (N, 3) xyz, (N, 3) rotvec
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -494,7 +497,13 @@ def _arm_on_grid(src_path: Any, st: dict[str, _Stream], robot: Robot, settings: 
                                   f"robot state's (got {None if v is None else v.shape})", topic=t.topic, index=i)
             vals.append(v)
         target = interpolate(choose_times(*t.times(), settings).times_ns, np.asarray(vals), grid)
-    return _Arm(prefix, q_g, width_g, pos_g, rot_g, target)
+    target_pose = None
+    if (tp := st.get("pose_target")) is not None and tp.samples:
+        poses = np.stack([x.pose for x in tp.samples if isinstance(x, PoseSample)])
+        tt = choose_times(*tp.times(), settings).times_ns
+        target_pose = (interpolate(tt, poses[:, :3, 3], grid),
+                       unwrapped_rotvecs(interpolate_rotations(tt, rotation_from_matrix(poses[:, :3, :3]), grid)))
+    return _Arm(prefix, q_g, width_g, pos_g, rot_g, target, target_pose)
 
 
 def _action(mode: str, arms: dict[str, _Arm], grip_cmd: npt.NDArray[np.float64] | None,
@@ -521,6 +530,9 @@ def _action(mode: str, arms: dict[str, _Arm], grip_cmd: npt.NDArray[np.float64] 
         elif mode == "target" and arm.target is not None:
             parts.append(arm.target)
             names += [f"{x}_target" for x in arm.joint_names]
+        elif mode == "target" and arm.target_pose is not None:
+            parts += list(arm.target_pose)
+            names += [f"{arm.prefix}{x}_target" for x in EE_NAMES]
         elif mode == "spacemouse" and single:
             parts.append(sm[:, :6])
             names += ["x", "y", "z", "roll", "pitch", "yaw"]

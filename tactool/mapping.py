@@ -54,7 +54,8 @@ _LEAVES = {"compressed", "image", "image_raw", "image_rect", "image_rect_raw", "
 _SPACEMOUSE = {"spacenav", "spacemouse", "space_mouse", "3dconnexion", "spnav"}
 _DEPRIORITISED = {"desired", "command", "cmd", "target", "goal", "reference"}
 _KIND_OF_ROLE = {"robot_state": "robot", "joint_states": "joint", "gripper": "joint",
-                 "spacemouse_twist": "twist", "spacemouse_joy": "joy", "wrench": "wrench", "joint_target": "joint"}
+                 "spacemouse_twist": "twist", "spacemouse_joy": "joy", "wrench": "wrench", "joint_target": "joint",
+                 "pose_target": "pose"}
 _GRIPPER = {"gripper", "finger", "fingers", "hand"}
 _TARGET = {"target", "command", "cmd", "desired", "goal", "reference"}
 # words that say "a camera" or "a tactile sensor" but not which one: left out of a name derived from a topic
@@ -321,6 +322,8 @@ def _lowdim_cands(topics: list[TopicInfo]) -> dict[str, list[_Cand]]:
                 score = 4 if "franka" in name and name.endswith("joint_states") else 3 \
                     if name.strip("/") == "joint_states" else 2
                 cands["joint_states"].append(_Cand(name, name, score if low is None else low))
+        elif kind == "pose":  # a commanded end-effector pose (--action target)
+            cands["pose_target"].append(_Cand(name, name, 2 if toks & _TARGET else 1))
         elif kind == "wrench":  # a force/torque sensor (or an external wrench estimate)
             cands["wrench"].append(_Cand(name, name, 2 if low is None else low))
         elif kind in ("twist", "joy") and (_has_word(name, _SPACEMOUSE) or name.strip("/") == f"spacemouse_{kind}"):
@@ -368,8 +371,8 @@ def _detect_arms(topics: list[TopicInfo], used: set[str]) -> dict[str, dict[str,
         if t.name in used or (side := _side(t.name)) is None:
             continue
         kind, toks = lowdim_kind(t.msgtype), set(_tokens(t.name))
-        role = ("robot_state" if kind == "robot" else None) if kind != "joint" else (
-            "gripper" if toks & _GRIPPER else "joint_target" if toks & _TARGET else "joint_states")
+        role = ({"robot": "robot_state", "pose": "pose_target"}.get(kind or "") if kind != "joint" else
+                "gripper" if toks & _GRIPPER else "joint_target" if toks & _TARGET else "joint_states")
         if role is not None:
             per[side].setdefault(role, []).append(t.name)
     arms: dict[str, dict[str, str]] = {}
@@ -377,7 +380,7 @@ def _detect_arms(topics: list[TopicInfo], used: set[str]) -> dict[str, dict[str,
         state = "robot_state" if len(roles.get("robot_state", [])) == 1 else "joint_states"
         if len(roles.get(state, [])) != 1:
             return {}
-        arms[side] = {state: roles[state][0], **{r: roles[r][0] for r in ("gripper", "joint_target")
+        arms[side] = {state: roles[state][0], **{r: roles[r][0] for r in ("gripper", "joint_target", "pose_target")
                                                  if len(roles.get(r, [])) == 1}}
         if state == "robot_state" and len(roles.get("joint_states", [])) == 1:
             arms[side]["joint_states"] = roles["joint_states"][0]

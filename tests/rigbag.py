@@ -17,8 +17,9 @@ NS = 1_000_000_000
 
 @dataclass
 class Stream:
-    """One topic: `kind` image | joints | wrench | array | twist; `make(i, t_s)` gives the i-th message's
-    payload (an RGB frame, (names, position[, effort]), a (6,) wrench, a float32 array)."""
+    """One topic: `kind` image | joints | wrench | array | twist | pose; `make(i, t_s)` gives the i-th
+    message's payload (an RGB frame, (names, position[, effort]), a (6,) wrench, a float32 array, (xyz,
+    quaternion xyzw))."""
 
     topic: str
     kind: str
@@ -42,7 +43,7 @@ def frames(topic: str, hz: float, images: list[npt.NDArray[np.uint8]]) -> Stream
 
 MSGTYPE = {"image": "sensor_msgs/msg/Image", "joints": "sensor_msgs/msg/JointState",
            "wrench": "geometry_msgs/msg/WrenchStamped", "array": "std_msgs/msg/Float32MultiArray",
-           "twist": "geometry_msgs/msg/Twist"}
+           "twist": "geometry_msgs/msg/Twist", "pose": "geometry_msgs/msg/PoseStamped"}
 
 
 def _message(ts: Any, kind: str, payload: Any, t_ns: int, frame_id: str) -> Any:
@@ -71,6 +72,11 @@ def _message(ts: Any, kind: str, payload: Any, t_ns: int, frame_id: str) -> Any:
             stride //= max(int(n), 1)
         layout = t["std_msgs/msg/MultiArrayLayout"](dim=dims, data_offset=0)
         return t[MSGTYPE[kind]](layout=layout, data=a.reshape(-1))
+    if kind == "pose":  # payload: (xyz, quaternion x y z w)
+        xyz, quat = payload
+        pose = t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](*map(float, xyz)),
+                                           orientation=t["geometry_msgs/msg/Quaternion"](*map(float, quat)))
+        return t[MSGTYPE[kind]](header=header, pose=pose)
     if kind == "twist":
         v = t["geometry_msgs/msg/Vector3"]
         return t[MSGTYPE[kind]](linear=v(*map(float, payload[:3])), angular=v(*map(float, payload[3:])))

@@ -33,6 +33,7 @@ from tactool.decode import (
     ImageMeta,
     JointSample,
     JoySample,
+    PoseSample,
     RobotSample,
     TwistSample,
     WrenchSample,
@@ -336,6 +337,16 @@ def joys(draw: st.DrawFn) -> Any:
 
 
 @st.composite
+def poses(draw: st.DrawFn) -> Any:
+    return obj(**drop(draw, {"position": draw(xyz()), "orientation": draw(xyz("xyzw"))}))
+
+
+@st.composite
+def poses_stamped(draw: st.DrawFn) -> Any:
+    return obj(**drop(draw, {"header": draw(headers()), "pose": draw(st.one_of(poses(), junk))}))
+
+
+@st.composite
 def wrenches(draw: st.DrawFn) -> Any:
     return obj(**drop(draw, {"force": draw(xyz()), "torque": draw(xyz())}))
 
@@ -383,6 +394,7 @@ OWN: dict[str, st.SearchStrategy[Any]] = {
     "tactool/JoySample": st.builds(JoySample, axes=arrays, buttons=st.just(np.zeros(2, np.int32))),
     "tactool/WrenchSample": st.builds(WrenchSample, wrench=arrays),
     "tactool/ArraySample": st.builds(ArraySample, data=arrays, shape=st.tuples(st.integers(0, 4))),
+    "tactool/PoseSample": st.builds(PoseSample, pose=arrays),
 }
 
 MESSAGES: dict[str, st.SearchStrategy[Any]] = {
@@ -395,6 +407,8 @@ MESSAGES: dict[str, st.SearchStrategy[Any]] = {
     "geometry_msgs/msg/Twist": twists(),
     "geometry_msgs/msg/TwistStamped": twists_stamped(),
     "sensor_msgs/msg/Joy": joys(),
+    "geometry_msgs/msg/Pose": poses(),
+    "geometry_msgs/msg/PoseStamped": poses_stamped(),
     "geometry_msgs/msg/Wrench": wrenches(),
     "geometry_msgs/msg/WrenchStamped": wrenches_stamped(),
     **{f"std_msgs/msg/{t}MultiArray": multi_arrays() for t in ("Float32", "Float64", "Int16", "Int32")},
@@ -438,6 +452,8 @@ def check_lowdim(kind: str | None, out: Any) -> None:
         assert isinstance(out, WrenchSample)
         vec(out.wrench, 6)
         assert np.all(np.isfinite(out.wrench))
+    elif kind == "pose":
+        assert isinstance(out, PoseSample) and out.pose.shape == (4, 4) and np.all(np.isfinite(out.pose))
     elif kind == "array":
         assert isinstance(out, ArraySample)
         vec(out.data)

@@ -329,3 +329,10 @@ def test_a_disk_that_refuses_stops_the_recording_and_leaves_the_part(tmp_path: P
     assert not (tmp_path / "rec/episode_000000.mcap").exists()
     line = json.loads((tmp_path / "rec/recording.jsonl").read_text())
     assert line["file"].endswith(".mcap.part") and line["check"]["status"] == "error"
+
+
+def test_simulated_rig_refuses_another_rig() -> None:
+    """The simulated devices are the standard rig's: asked for another rig, it says so instead of replaying
+    the standard one under the other's name."""
+    with pytest.raises(ValueError, match=r"robot='arm6' is not simulated"):
+        sim_rig(SynthConfig(robot="arm6"))

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from tactool.cli import app
@@ -16,6 +17,7 @@ from tactool.dataset.reader import read_columns
 from tests import rawlog, rigbag
 from tests.helpers import imread
 
+pytestmark = pytest.mark.slow  # each converts a log end to end (10-30 s on 2 cores)
 runner = CliRunner()
 PANDA = [f"panda_joint{i}" for i in range(1, 8)]
 DELTA, RHO, GATE = "observation.contact.delta", "observation.contact.rho", "observation.contact.gate"
@@ -135,6 +137,11 @@ def test_four_cameras_three_tactile(tmp_path: Path) -> None:
     np.testing.assert_allclose(cols[RHO].reshape(-1), cols[DELTA].max(axis=1), atol=1e-7)
     r = runner.invoke(app, ["validate", str(out), "--json"])
     assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["curate", "filter", str(out), "--out", str(tmp_path / "f"), "--require", "top",
+                            "--require", "tactile_thumb", "--json"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["curate", "filter", str(out), "--out", str(tmp_path / "g"), "--require", "tpo"])
+    assert r.exit_code == 1 and "did you mean top" in str(r.exception)
 
 
 def test_gelsight_mini_recordings_at_25_hz(refdata: Path, tmp_path: Path) -> None:
@@ -393,3 +400,30 @@ def test_taxel_skin_as_float_tactile_views(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     again = read_columns(tmp_path / "g", [RHO])
     np.testing.assert_allclose(again[RHO], cols[RHO], rtol=1e-6, atol=1e-9)
+
+
+def test_pose_target_topic_as_the_action(tmp_path: Path) -> None:
+    """A commanded end-effector pose topic (PoseStamped) is the action of --action target, interpolated onto
+    the grid (positions linearly, orientations by slerp)."""
+    secs = 2.0
+
+    def target(i: int, t: float) -> tuple[list[float], list[float]]:
+        a = 0.4 * t  # a turn about z, linear in time: slerp reproduces it exactly
+        return [0.3 + 0.1 * t, -0.2, 0.5 - 0.05 * t], [0.0, 0.0, float(np.sin(a / 2)), float(np.cos(a / 2))]
+
+    log = rigbag.write_bag(tmp_path / "pose", [rigbag.camera("/camera/color/image_raw", 30, secs, 1),
+                                               rigbag.joints("/joint_states", PANDA),
+                                               rigbag.Stream("/ee_target_pose", "pose", 20.0, target)], secs)
+    out = tmp_path / "ds"
+    convert([log], out, "--action", "target")
+    feats = info(out)["features"]
+    assert isinstance(feats, dict)
+    assert feats["action"]["names"] == [*(f"ee_{x}_target" for x in ("x", "y", "z", "rx", "ry", "rz")),
+                                        "gripper_width_next"]
+    t = (grid_of(out, 30) - rigbag.T0) / 1e9
+    act = read_columns(out, ["action"])["action"].astype(np.float64)
+    t_last = rigbag.times(20.0, secs)[-1] / 1e9 - rigbag.T0 / 1e9
+    tc = np.minimum(t, t_last)  # held after the last target
+    np.testing.assert_allclose(act[:, :3], np.stack([0.3 + 0.1 * tc, np.full_like(tc, -0.2), 0.5 - 0.05 * tc], 1),
+                               atol=1e-6)
+    np.testing.assert_allclose(act[:, 3:6], np.stack([0 * tc, 0 * tc, 0.4 * tc], 1), atol=1e-6)

@@ -16,8 +16,9 @@ from typing import Any, Final
 IMAGE_ROLES: Final[tuple[str, ...]] = ("third_person", "wrist", "tactile_left", "tactile_right")
 TACTILE_ROLES: Final[tuple[str, ...]] = ("tactile_left", "tactile_right")
 LOWDIM_ROLES: Final[tuple[str, ...]] = ("robot_state", "joint_states", "gripper", "spacemouse_twist",
-                                         "spacemouse_joy", "wrench", "joint_target")
-ARM_ROLES: Final[tuple[str, ...]] = ("robot_state", "joint_states", "gripper", "joint_target")  # one arm's
+                                         "spacemouse_joy", "wrench", "joint_target", "pose_target")
+ARM_ROLES: Final[tuple[str, ...]] = ("robot_state", "joint_states", "gripper", "joint_target",
+                                     "pose_target")  # one arm's streams
 ALL_ROLES: Final[tuple[str, ...]] = IMAGE_ROLES + LOWDIM_ROLES
 
 CAMERA_PREFIX: Final[str] = "observation.images."

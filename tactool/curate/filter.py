@@ -117,11 +117,12 @@ def evaluate(src: Source, c: Criteria) -> list[Row]:
 
 
 def _check(src: Source, c: Criteria) -> None:
-    for name in c.require:
-        if name not in ALL_ROLES:
-            near = difflib.get_close_matches(name, ALL_ROLES, n=1)
+    known = sorted(set(ALL_ROLES).union(*(present_streams(rec) for rec in src.meta.values())))
+    for name in c.require:  # a standard role, or a stream some episode has (a camera's name, tactile_<name>)
+        if name not in known:
+            near = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {near[0]}?)" if near else ""
-            raise DatasetError(f"--require {name!r} is not a stream role{hint}; roles: {', '.join(ALL_ROLES)}")
+            raise DatasetError(f"--require {name!r} is not a stream role{hint}; roles: {', '.join(known)}")
     bad = [s for s in c.success if s not in SUCCESS_LABELS]
     if bad:
         raise DatasetError(f"success label {bad[0]!r} is not one of {', '.join(SUCCESS_LABELS)}")

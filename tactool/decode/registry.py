@@ -16,13 +16,14 @@ from tactool.decode.types import (
     ImageMeta,
     JointSample,
     JoySample,
+    PoseSample,
     RobotSample,
     TwistSample,
     WrenchSample,
 )
 
-LowDim = RobotSample | JointSample | TwistSample | JoySample | WrenchSample | ArraySample
-LowDimKind = Literal["robot", "joint", "twist", "joy", "wrench", "array"]
+LowDim = RobotSample | JointSample | TwistSample | JoySample | WrenchSample | ArraySample | PoseSample
+LowDimKind = Literal["robot", "joint", "twist", "joy", "wrench", "array", "pose"]
 
 # tactool's own folder records (see tactool/sources/folder.py); decoded by duck typing so that decode does not
 # depend on sources.
@@ -72,6 +73,8 @@ _LOWDIM: dict[str, tuple[LowDimKind, Callable[[Any], LowDim]]] = {
     "geometry_msgs/msg/Twist": ("twist", robot.twist),
     "geometry_msgs/msg/TwistStamped": ("twist", robot.twist),
     "sensor_msgs/msg/Joy": ("joy", robot.joy),
+    "geometry_msgs/msg/Pose": ("pose", robot.pose),
+    "geometry_msgs/msg/PoseStamped": ("pose", robot.pose_stamped),
     "geometry_msgs/msg/Wrench": ("wrench", robot.wrench),
     "geometry_msgs/msg/WrenchStamped": ("wrench", robot.wrench_stamped),
     **{f"std_msgs/msg/{name}": ("array", partial(robot.multi_array, what=name))
@@ -82,6 +85,7 @@ _LOWDIM: dict[str, tuple[LowDimKind, Callable[[Any], LowDim]]] = {
     "tactool/JoySample": ("joy", _own(JoySample)),
     "tactool/WrenchSample": ("wrench", _own(WrenchSample)),
     "tactool/ArraySample": ("array", _own(ArraySample)),
+    "tactool/PoseSample": ("pose", _own(PoseSample)),
 }
 
 

@@ -14,7 +14,15 @@ import numpy as np
 import numpy.typing as npt
 
 from tactool.decode.check import MessageError, get, integer, number, numeric_array, show
-from tactool.decode.types import ArraySample, JointSample, JoySample, RobotSample, TwistSample, WrenchSample
+from tactool.decode.types import (
+    ArraySample,
+    JointSample,
+    JoySample,
+    PoseSample,
+    RobotSample,
+    TwistSample,
+    WrenchSample,
+)
 
 F64 = npt.NDArray[np.float64]
 INT32 = np.iinfo(np.int32)
@@ -85,6 +93,16 @@ def pose_matrix(pose: Any, what: str = "pose") -> F64:
     t[:3, :3] = _quat_matrix(*_xyz(o, "xyzw", f"{what}.orientation"))
     t[:3, 3] = _xyz(p, "xyz", f"{what}.position")
     return _finite(t, what)
+
+
+def pose(msg: Any) -> PoseSample:
+    """geometry_msgs/Pose."""
+    return PoseSample(pose_matrix(msg, "Pose"))
+
+
+def pose_stamped(msg: Any) -> PoseSample:
+    """geometry_msgs/PoseStamped."""
+    return PoseSample(pose_matrix(get(msg, "pose", "PoseStamped"), "PoseStamped.pose"))
 
 
 def _wrench_values(w: Any, what: str) -> F64:

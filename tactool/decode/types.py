@@ -63,3 +63,10 @@ class ArraySample:
 
     data: npt.NDArray[np.float64]  # (n,), n = prod(shape)
     shape: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """geometry_msgs/Pose(Stamped): a pose, e.g. a commanded end-effector target."""
+
+    pose: npt.NDArray[np.float64]  # (4, 4) transform

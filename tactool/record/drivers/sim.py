@@ -80,6 +80,9 @@ class SimRig:
     def __init__(self, cfg: SynthConfig, roles: tuple[str, ...] = SIM_ROLES, paced: bool = True,
                  stalls: dict[str, tuple[float, float]] | None = None) -> None:
         cfg.validate()
+        if other := cfg.rig_options():  # its devices are the standard rig's; replaying another would mislabel it
+            opts = ", ".join(f"{k}={v!r}" for k, v in other.items())
+            raise ValueError(f"the simulated rig is the standard rig; {opts} is not simulated here")
         unknown = [r for r in roles if r not in _STREAMS]
         if unknown:
             raise ValueError(f"no simulated device for role {unknown[0]!r} (simulated: {', '.join(SIM_ROLES)})")
