@@ -269,7 +269,7 @@ def test_xense_recorder_keys_and_a_rho_far_below_the_operating_point(tmp_path: P
                 "observation.images.sensor_OG000344": gel, "observation.images.sensor_OG000345": gel.copy(),
                 "observation.state": np.array([0.5], dtype=np.float32), "task": "grasp"}
 
-    src = lerobot_dataset(tmp_path / "xense", features, (20,), frame, repo_id="local/xense", fps=30,
+    src = lerobot_dataset(tmp_path / "xense", features, (20, 25), frame, repo_id="local/xense", fps=30,
                           use_videos=False)
     r = runner.invoke(app, ["gate", str(src), "--out", str(tmp_path / "g"), "--json", "--quiet"])
     assert r.exit_code == 0, r.output
@@ -280,4 +280,11 @@ def test_xense_recorder_keys_and_a_rho_far_below_the_operating_point(tmp_path: P
     assert f"tactool gate calibrate {src}" in res["warnings"][0]
     cols = read_columns(tmp_path / "g", [RHO, "observation.contact.delta"])
     assert cols["observation.contact.delta"].shape[1] == 2
-    np.testing.assert_allclose(cols[RHO][1:], 2 / (24 * 32 * 3 * 255), rtol=1e-5)  # 590x below m
+    np.testing.assert_allclose(cols[RHO][cols["frame_index"] >= 1], 2 / (24 * 32 * 3 * 255), rtol=1e-5)  # 590x < m
+    # the gated dataset validates, and its tactile latents are the recognised views
+    r = runner.invoke(app, ["validate", str(tmp_path / "g"), "--json"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["tsne", str(tmp_path / "g"), "--out", str(tmp_path / "ts"), "--encoder", "pixels",
+                            "--json"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "ts" / "embedding.parquet").is_file()

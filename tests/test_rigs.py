@@ -394,6 +394,8 @@ def test_taxel_skin_as_float_tactile_views(tmp_path: Path) -> None:
         d = np.r_[0.0, np.abs(np.diff(vals.astype(np.float64), axis=0)).mean(axis=1)]
         per_view.append(rawlog.held(d, np.r_[False, idx[1:] == idx[:-1]]))
     np.testing.assert_allclose(cols[RHO].reshape(-1), np.max(per_view, axis=0), rtol=1e-5, atol=1e-9)
+    man = json.loads((out / "meta" / "tactool" / "manifest.json").read_text())
+    assert man["gate"]["array_views"]["scale"] == 1.0
     r = runner.invoke(app, ["validate", str(out), "--json"])
     assert r.exit_code == 0, r.output
     r = runner.invoke(app, ["gate", str(out), "--out", str(tmp_path / "g"), "--json", "--quiet"])

@@ -23,7 +23,7 @@ import numpy.typing as npt
 
 import tactool
 from tactool.core.episode import STATE_NAMES, Episode
-from tactool.core.gate import REPEAT_RULE, Gated, GateParams, gate
+from tactool.core.gate import REPEAT_RULE, TAXEL_SCALE, Gated, GateParams, gate
 from tactool.core.phases import PhaseParams
 from tactool.core.roles import is_tactile_key
 from tactool.dataset import assemble as merge
@@ -335,6 +335,10 @@ class DatasetWriter(ShardWriter):
             "resolution": "raw" if (n := self.opts.gate_resize) is None else f"{n}x{n}",
             "repeats": REPEAT_RULE, "phases": self.opts.phases.to_dict(),
         }
+        taxels = [k for k, v in (self.features or {}).items() if is_tactile_key(k) and v.get("dtype") == "float32"]
+        if taxels:  # non-image tactile views: the same formula in the sensor's own units
+            sec["array_views"] = {"features": taxels, "scale": TAXEL_SCALE,
+                                  "delta": "mean |x_t - x_{t-1}| / scale over the sensor's values"}
         if self.opts.gate_calibration is not None:
             sec["calibration"] = self.opts.gate_calibration
         return sec
