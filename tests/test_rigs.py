@@ -352,7 +352,11 @@ def test_bimanual_pair(tmp_path: Path) -> None:
         np.testing.assert_allclose(st[:, at + 7], width, atol=1e-5)
         ee = np.stack([panda_fk(x)[:3, 3] for x in st[:, at:at + 7]])
         np.testing.assert_allclose(st[:, at + 8:at + 11], ee, atol=2e-3)  # FK of interpolated joints
-    r = runner.invoke(app, ["convert", str(log), "--out", str(tmp_path / "t"), "--action", "target", "--quiet"])
+    rig = tmp_path / "rig.yaml"
+    r = runner.invoke(app, ["inspect", str(log), "--suggest-mapping", str(rig)])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["convert", str(log), "--out", str(tmp_path / "t"), "--action", "target", "--mapping",
+                            str(rig), "--quiet"])  # the suggested mapping converts as written
     assert r.exit_code == 0, r.output
     act = info(tmp_path / "t")["features"]["action"]  # type: ignore[index]
     assert act["shape"] == [16] and act["names"][7] == "left_gripper_width_next"
