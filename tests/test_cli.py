@@ -179,3 +179,16 @@ def test_help_imports_no_heavy_library() -> None:
             "print(sorted(m for m in ('numpy', 'torch', 'lerobot', 'rerun', 'cv2', 'pandas') if m in sys.modules))")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr
+
+
+def test_version_and_debug_before_or_after_the_command(tmp_path: Path) -> None:
+    import tactool
+
+    r = run_tactool("--version")
+    assert r.returncode == 0 and r.stdout.startswith(f"tactool {tactool.__version__} (lerobot 0.6."), r.stdout
+    missing = str(tmp_path / "nope")
+    for args in (("--debug", "inspect", missing), ("inspect", missing, "--debug")):
+        r = run_tactool(*args)
+        assert r.returncode == 1 and "Traceback" in r.stderr and f"{missing}: no such file" in r.stderr
+    r = run_tactool("inspect", missing)
+    assert r.returncode == 1 and "Traceback" not in r.stderr

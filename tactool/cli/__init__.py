@@ -57,8 +57,25 @@ app.command("demo")(demo_cmd.demo)
 app.command("validate")(validate_cmd.validate)
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        import tactool
+
+        try:
+            lerobot = version("lerobot")
+        except PackageNotFoundError:
+            lerobot = "not installed"
+        typer.echo(f"tactool {tactool.__version__} (lerobot {lerobot}, Python {sys.version.split()[0]})")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors.")) -> None:
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors (before or after the "
+                                     "command)."),
+          version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print tactool's version (and lerobot's) and exit.")) -> None:
     if debug:
         os.environ["TACTOOL_DEBUG"] = "1"
 
@@ -71,8 +88,12 @@ def main() -> None:
     from tactool.errors import TactoolError, one_line
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tactool never reaches a model hub
+    args = sys.argv[1:]
+    if "--debug" in args:  # before the command or after it
+        os.environ["TACTOOL_DEBUG"] = "1"
+        args = [a for a in args if a != "--debug"]
     try:
-        app()
+        app(args=args)
     except TactoolError as err:
         if os.environ.get("TACTOOL_DEBUG"):
             traceback.print_exc()
