@@ -239,26 +239,35 @@ def _derived_names(streams: list[_ImageStream], taken: set[str], camera: bool) -
     return out
 
 
+def _claimed(streams: list[_ImageStream], standard: tuple[str, ...],
+             taken: dict[str, str]) -> tuple[dict[str, _ImageStream], list[str], list[_ImageStream]]:
+    """(standard name -> the one stream whose name says it, the standard names no stream claims or is given,
+    the streams whose names claim none)."""
+    named = {n: s for n in standard if n not in taken and (s := _claim(streams, n)) is not None}
+    contested = {s.claim for s in streams}
+    free = [n for n in standard if n not in taken and n not in named and n not in contested]
+    return named, free, [s for s in streams if s.claim is None]
+
+
+def _with_the_rest(streams: list[_ImageStream], named: dict[str, _ImageStream], taken: dict[str, str],
+                   camera: bool) -> dict[str, str]:
+    """The named streams, then every other one under a name from its topic."""
+    placed = {s.key for s in named.values()}
+    rest = [s for s in streams if s.key not in placed]
+    derived = _derived_names(rest, set(taken) | set(named), camera=camera)
+    return {**{n: s.topic for n, s in named.items()}, **{derived[s.key]: s.topic for s in rest}}
+
+
 def _detect_cameras(streams: list[_ImageStream], taken: dict[str, str]) -> dict[str, str]:
     """Camera name -> topic for every camera stream: third_person and wrist where a name says so (or a lone
     camera whose name says nothing fills the first one no stream claims), the others named after their
-    topics. Streams
-    that tie for a role are named after their topics too, so no camera is guessed into a role or dropped."""
+    topics. Streams that tie for a role are named after their topics too, so no camera is guessed into a
+    role or dropped."""
     cams = [s for s in streams if not s.tactile]
-    named: dict[str, _ImageStream] = {}
-    for role in STANDARD_CAMERAS:
-        if role not in taken and (s := _claim(cams, role)) is not None:
-            named[role] = s
-    contested = {s.claim for s in cams}
-    free = [r for r in STANDARD_CAMERAS if r not in taken and r not in named and r not in contested]
-    unnamed = [s for s in cams if s.claim is None]
+    named, free, unnamed = _claimed(cams, STANDARD_CAMERAS, taken)
     if len(unnamed) == 1 and free:
         named[free[0]] = unnamed[0]
-    placed = {s.key for s in named.values()}
-    rest = [s for s in cams if s.key not in placed]
-    derived = _derived_names(rest, set(taken) | set(named), camera=True)
-    out = {**{n: s.topic for n, s in named.items()}, **{derived[s.key]: s.topic for s in rest}}
-    return out
+    return _with_the_rest(cams, named, taken, camera=True)
 
 
 def _detect_taxels(topics: list[TopicInfo], used: set[str], taken: set[str]) -> dict[str, str]:
@@ -282,13 +291,7 @@ def _detect_tactile(streams: list[_ImageStream], taken: dict[str, str]) -> dict[
     number (two unsided streams, the lower number left), or a lone unsided one on the one free side; the
     others named after their topics."""
     tac = [s for s in streams if s.tactile]
-    named: dict[str, _ImageStream] = {}
-    for side in STANDARD_TACTILE:
-        if side not in taken and (s := _claim(tac, side)) is not None:
-            named[side] = s
-    contested = {s.claim for s in tac}
-    free = [r for r in STANDARD_TACTILE if r not in taken and r not in named and r not in contested]
-    unsided = [s for s in tac if s.claim is None]
+    named, free, unsided = _claimed(tac, STANDARD_TACTILE, taken)
     numbers = {s.key: re.findall(r"\d+", s.key) for s in unsided}
     if (len(unsided) == 2 and len(free) == 2 and all(numbers.values())
             and len({int(n[-1]) for n in numbers.values()}) == 2):
@@ -296,10 +299,7 @@ def _detect_tactile(streams: list[_ImageStream], taken: dict[str, str]) -> dict[
         named["left"], named["right"] = lo, hi
     elif len(unsided) == 1 and len(free) == 1:
         named[free[0]] = unsided[0]
-    placed = {s.key for s in named.values()}
-    rest = [s for s in tac if s.key not in placed]
-    derived = _derived_names(rest, set(taken) | set(named), camera=False)
-    return {**{n: s.topic for n, s in named.items()}, **{derived[s.key]: s.topic for s in rest}}
+    return _with_the_rest(tac, named, taken, camera=False)
 
 
 def _lowdim_cands(topics: list[TopicInfo]) -> dict[str, list[_Cand]]:
