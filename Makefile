@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.tactool-installed
 
-.PHONY: venv demo test lint typecheck unit slow suite system bench fuzz clean
+.PHONY: venv demo test lint typecheck unit slow suite system bench fuzz clean resolve viewer-low
 
 venv: $(STAMP)
 
@@ -42,7 +42,25 @@ slow: venv system
 suite: venv system
 	$(PYTEST)
 
-test: lint typecheck suite
+test: lint typecheck resolve suite viewer-low
+
+# pip's resolver on tactool with lerobot's own tools (lerobot-record, lerobot-dataset-viz need core-scripts):
+# one environment must hold both. A dry run: nothing is installed.
+LEROBOT_SPEC := $(shell sed -n 's/^ *"\(lerobot\)\[dataset\]\([^"]*\)",.*/\1[core-scripts]\2/p' pyproject.toml)
+resolve: venv
+	$(BIN)/python -m pip install --dry-run --quiet --ignore-installed ".[dev,text,scale,record]" "$(LEROBOT_SPEC)"
+	@echo "resolves with $(LEROBOT_SPEC)"
+
+# The viewer's tests at the low end of the rerun-sdk range too (the version lerobot[viz] allows), from a
+# side folder on PYTHONPATH so the environment itself keeps the newest.
+RERUN_LOW := $(shell sed -n 's/^ *"rerun-sdk>=\([0-9.]*\),.*/\1/p' pyproject.toml)
+RERUN_LOW_DIR := $(VENV)/rerun-low-$(RERUN_LOW)
+viewer-low: venv
+	test -f $(RERUN_LOW_DIR)/.done || ($(BIN)/python -m pip install --quiet --no-deps --target $(RERUN_LOW_DIR) \
+		"rerun-sdk==$(RERUN_LOW).*" && touch $(RERUN_LOW_DIR)/.done)
+	PYTHONPATH=$(RERUN_LOW_DIR):$(RERUN_LOW_DIR)/rerun_sdk $(BIN)/python -c \
+		"import rerun; assert rerun.__version__.startswith('$(RERUN_LOW).'), rerun.__version__; print('rerun', rerun.__version__)"
+	PYTHONPATH=$(RERUN_LOW_DIR):$(RERUN_LOW_DIR)/rerun_sdk $(PYTEST) tests/test_view.py
 
 # Nightly-style fuzzing of the decoders (over 10,000 generated messages; `make unit` runs a quick subset).
 fuzz: venv

@@ -13,6 +13,7 @@ from typing import Literal, get_args
 ActionMode = Literal["auto", "ee-next", "joint-next", "target", "spacemouse"]  # tactool.ingest
 StampPolicy = Literal["auto", "header", "log"]  # tactool.core.sync
 TactileStorage = Literal["video", "image"]  # tactool.dataset.schema
+ImageFit = Literal["pad", "crop"]  # tactool.core.imaging
 EncoderName = Literal["wan", "diffusers-kl", "tactool", "pixels"]  # tactool.latent.encoders.ENCODER_NAMES
 TsneBackend = Literal["auto", "opentsne", "sklearn"]  # tactool.latent.tsne.BACKENDS
 

@@ -6,6 +6,16 @@ from pathlib import Path
 
 MAX_REASON = 400
 
+# Exit status of every command (README, "Exit status"; tactool.cli.main maps the errors to them).
+EXIT_OK = 0
+EXIT_ERROR = 1  # data that cannot be used: one `error:` line, nothing written (or checks that failed)
+EXIT_USAGE = 2  # a malformed or contradictory command line: the usage is printed
+EXIT_PARTIAL = 3  # some logs were rejected (each listed), the others converted and the dataset written
+EXIT_INTERRUPTED = 130  # Ctrl-C: finished episodes are kept for --resume
+EXIT_CODES = {EXIT_OK: "success", EXIT_ERROR: "error (data that cannot be used, or failed checks)",
+              EXIT_USAGE: "malformed command line", EXIT_PARTIAL: "some logs rejected, the rest converted",
+              EXIT_INTERRUPTED: "interrupted (Ctrl-C)"}
+
 
 def one_line(text: str, limit: int = MAX_REASON) -> str:
     """Third-party messages can span lines (a whole message definition); errors are shown as one line."""

@@ -169,10 +169,10 @@ def corpus(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Pa
 
 def _convert_rejecting(root: Path, bad: dict[str, Path], parts: dict[str, list[str]]
                        ) -> tuple[dict[str, Any], dict[Path, str]]:
-    """One `tactool convert` over root/logs into root/ds: exit 1, no traceback, each bad log rejected in one
-    line that names it and holds its parts."""
+    """One `tactool convert` over root/logs into root/ds: exit 3 (some logs rejected), no traceback, each bad log
+    rejected in one line that names it and holds its parts."""
     p = run_tactool("convert", str(root / "logs"), "--out", str(root / "ds"), "--json", "--quiet")
-    assert p.returncode == 1, p.stderr
+    assert p.returncode == 3, p.stderr
     assert "Traceback" not in p.stderr
     res = json.loads(p.stdout)
     rejected = {Path(r["path"]): r["error"] for r in res["rejected"]}

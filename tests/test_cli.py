@@ -24,7 +24,7 @@ def test_help_lists_commands() -> None:
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("cli") / "logs"
-    res = runner.invoke(app, ["synth", str(d), "--format", "rosbag1", "--episodes", "2", "--seconds", "1.5",
+    res = runner.invoke(app, ["synth", str(d), "--format", "rosbag1", "--num-episodes", "2", "--seconds", "1.5",
                               "--scale", "0.25", "--quiet"])
     assert res.exit_code == 0, res.output
     return d
@@ -62,7 +62,7 @@ def test_convert_errors_are_one_line(logs: Path, tmp_path: Path) -> None:
     bad.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 100)
     out = tmp_path / "ds"
     p = run_tactool("convert", str(logs), str(bad), "--out", str(out), "--quiet")
-    assert p.returncode == 1
+    assert p.returncode == 3  # the good logs converted, the bad one rejected
     assert "Traceback" not in p.stderr and "torchcodec" not in p.stderr
     assert "garbage.bag" in p.stderr and "1 log(s) rejected" in p.stderr
     assert "wrote 2 episode(s)" in p.stdout
@@ -84,7 +84,7 @@ def test_bad_mapping_file_names_key(logs: Path, tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_demo(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    p = run_tactool("demo", "--out", str(out), "--episodes", "2", "--seconds", "1.5", "--scale", "0.25", "--json",
+    p = run_tactool("demo", "--out", str(out), "--num-episodes", "2", "--seconds", "1.5", "--scale", "0.25", "--json",
                     "--quiet")
     assert p.returncode == 0, p.stderr
     assert p.stderr == ""  # a clean terminal: no library chatter
@@ -98,7 +98,7 @@ def test_demo(tmp_path: Path) -> None:
     assert wam["steps"] == 60 and (Path(wam["run"]) / "model.safetensors").is_file()
     assert wam["eval"]["paper"]["block_runs_per_chunk"] == 2 and wam["eval"]["none"]["block_runs_per_chunk"] == 10
     assert wam["policy"]["chunk"] == "20x7" and wam["policy"]["decoded_future_tactile"]
-    p = run_tactool("demo", "--out", str(out), "--episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
+    p = run_tactool("demo", "--out", str(out), "--num-episodes", "1", "--seconds", "1", "--scale", "0.25", "--quiet")
     assert p.returncode == 0, p.stderr
     other = tmp_path / "mine"
     other.mkdir()
@@ -159,7 +159,7 @@ def test_choices_are_the_librarys() -> None:
     from typing import get_args
 
     from tactool import choices, ingest
-    from tactool.core import sync
+    from tactool.core import imaging, sync
     from tactool.dataset import schema
     from tactool.latent.encoders import ENCODER_NAMES
     from tactool.latent.tsne import BACKENDS
@@ -167,6 +167,8 @@ def test_choices_are_the_librarys() -> None:
     assert choices.values(choices.ActionMode) == ingest.ACTION_MODES == get_args(ingest.ActionMode)
     assert get_args(choices.StampPolicy) == get_args(sync.StampPolicy)
     assert get_args(choices.TactileStorage) == get_args(schema.TactileStorage)
+    assert get_args(choices.ImageFit) == get_args(imaging.Fit) == imaging.FITS
+    assert get_args(choices.ImageFit) == get_args(imaging.Fit) == imaging.FITS
     assert choices.values(choices.EncoderName) == ENCODER_NAMES
     assert choices.values(choices.TsneBackend) == BACKENDS
 

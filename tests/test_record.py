@@ -74,7 +74,7 @@ def test_unpaced_recording_holds_exactly_the_synthetic_messages_and_converts(tmp
 
 def test_cli_records_in_real_time_with_host_receive_times_and_device_stamps(tmp_path: Path) -> None:
     t_before = time.time_ns()
-    res = runner.invoke(app, ["record", "--sim", "--episodes", "1", "--seconds", "1.5", "--sim-scale", "0.1",
+    res = runner.invoke(app, ["record", "--sim", "--num-episodes", "1", "--seconds", "1.5", "--sim-scale", "0.1",
                               "--sim-task", "play-mahjong", "--seed", "3", "--out", str(tmp_path / "rec"),
                               "--preview-save", str(tmp_path / "preview.rrd"), "--json"])
     assert res.exit_code == 0, res.output
@@ -114,7 +114,7 @@ def test_stalled_stream_is_reported_live_and_in_the_check(tmp_path: Path) -> Non
                    "  - {driver: sim, role: third_person}\n"
                    "  - {driver: sim, role: tactile_left, options: {stall_at: 0.6, stall_for: 0.8}}\n"
                    "  - {driver: sim, role: robot}\n")
-    res = runner.invoke(app, ["record", "--rig", str(rig), "--episodes", "1", "--seconds", "2.2",
+    res = runner.invoke(app, ["record", "--rig", str(rig), "--num-episodes", "1", "--seconds", "2.2",
                               "--out", str(tmp_path / "rec"), "--json"])
     assert res.exit_code == 0, res.output
     check = json.loads(res.stdout)["episodes"][0]["check"]
@@ -130,7 +130,7 @@ def test_stalled_stream_is_reported_live_and_in_the_check(tmp_path: Path) -> Non
 @pytest.mark.slow
 def test_killed_recorder_leaves_a_readable_file_up_to_the_last_chunk(tmp_path: Path) -> None:
     out = tmp_path / "rec"
-    cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--episodes", "1", "--seconds", "30",
+    cmd = [sys.executable, "-m", "tactool", "record", "--sim", "--num-episodes", "1", "--seconds", "30",
            "--sim-scale", "0.1", "--chunk-mib", "0.05", "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     part = out / "episode_000000.mcap.part"
@@ -152,7 +152,7 @@ def test_killed_recorder_leaves_a_readable_file_up_to_the_last_chunk(tmp_path: P
     res = runner.invoke(app, ["convert", str(part), "--salvage", "--out", str(tmp_path / "ds"), "--quiet"])
     assert res.exit_code == 0, res.output
     # A new session in the same folder says what was interrupted and numbers on after it.
-    res = runner.invoke(app, ["record", "--sim", "--episodes", "1", "--seconds", "0.6", "--sim-scale", "0.1",
+    res = runner.invoke(app, ["record", "--sim", "--num-episodes", "1", "--seconds", "0.6", "--sim-scale", "0.1",
                               "--out", str(out), "--json"])
     assert res.exit_code == 0, res.output
     assert "interrupted recording" in res.stderr and str(part) in res.stderr.replace("\n", "")
@@ -249,18 +249,18 @@ def test_rig_file_errors_name_the_file_and_entry(tmp_path: Path, devices: str, m
     with pytest.raises(RigError, match=r"rig\.yaml") as err:
         load_rig(rig)
     assert message in str(err.value)
-    res = runner.invoke(app, ["record", "--rig", str(rig), "--out", str(tmp_path / "o"), "--episodes", "1",
+    res = runner.invoke(app, ["record", "--rig", str(rig), "--out", str(tmp_path / "o"), "--num-episodes", "1",
                               "--seconds", "1"])
     assert res.exit_code == 1 and message in str(res.exception)
 
 
 def test_cli_refuses_unclear_requests(tmp_path: Path) -> None:
-    for args, message in [([], "--rig RIG.yaml or --sim"), (["--sim", "--episodes", "2"], "needs --seconds"),
+    for args, message in [([], "--rig RIG.yaml or --sim"), (["--sim", "--num-episodes", "2"], "needs --seconds"),
                           (["--sim", "--compression", "brotli"], "'brotli' is not one of")]:
         res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), *args])
         assert res.exit_code == 2 and message in res.output, res.output  # usage errors
     if sys.platform != "darwin":  # no display: the viewer cannot open, the file can be written instead
-        res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), "--sim", "--preview", "--episodes", "1",
+        res = runner.invoke(app, ["record", "--out", str(tmp_path / "o"), "--sim", "--preview", "--num-episodes", "1",
                                   "--seconds", "1"], env={"DISPLAY": None, "WAYLAND_DISPLAY": None})
         assert res.exit_code == 1 and "needs a display" in str(res.exception) and "--preview-save" in str(
             res.exception), res.output

@@ -553,7 +553,7 @@ def test_record_a_robot_behind_the_bridge(http_bridge: Callable[..., tuple[str, 
     rig = tmp_path / "rig.yaml"
     rig.write_text(f"version: 1\noperator: ana\ndevices:\n  - {{driver: franka-bridge, role: robot, "
                    f"options: {{url: '{url}'}}}}\n")
-    res = CliRunner().invoke(app, ["record", "--rig", str(rig), "--episodes", "1", "--seconds", "1.0",
+    res = CliRunner().invoke(app, ["record", "--rig", str(rig), "--num-episodes", "1", "--seconds", "1.0",
                                    "--task", "hold still", "--out", str(tmp_path / "rec"), "--json"])
     assert res.exit_code == 0, res.output
     ep = json.loads(res.stdout)["episodes"][0]
@@ -581,7 +581,7 @@ def test_teleop_needs_a_spacemouse_and_known_settings(http_bridge: Callable[...,
                                      ("{v_max: fast}", mouse, "teleop.v_max: must be a number")]:
         rig.write_text(f"version: 1\nteleop: {teleop}\ndevices:\n  - {{driver: franka-bridge, role: robot, "
                        f"options: {{url: '{url}'}}}}\n{devices}")
-        res = CliRunner().invoke(app, ["record", "--rig", str(rig), "--episodes", "1", "--seconds", "1",
+        res = CliRunner().invoke(app, ["record", "--rig", str(rig), "--num-episodes", "1", "--seconds", "1",
                                        "--out", str(tmp_path / "rec")])
         assert res.exit_code == 1 and message in str(res.exception) and "rig.yaml" in str(res.exception)
     assert bridge.requests == 0 and not (tmp_path / "rec").exists()  # refused before any device was opened

@@ -122,7 +122,7 @@ def test_two_workers_equal_one(logs: list[Path], reference: tuple[Path, list[dic
     ref, ref_rejected = reference
     out = tmp_path / "ds"
     res = runner.invoke(app, ["convert", *map(str, logs), "--out", str(out), "--workers", "2", "--json", "-q"])
-    assert res.exit_code == 1, res.output  # logs were rejected
+    assert res.exit_code == 3, res.output  # logs were rejected, the rest converted
     summary = json.loads(res.stdout)
     assert summary["episodes"] == 4 and summary["out"] == str(out)
     # in log order, with the lines one worker writes; the smaller cameras are refused at their turn
@@ -171,7 +171,7 @@ def cluster(logs: list[Path], tmp_path_factory: pytest.TempPathFactory) -> dict[
     args = ["cluster", "convert", *map(str, logs[:-1]), "--out", str(root / "ds"), "--workdir", str(root / "wd"),
             "--tasks", "2", "--concurrency", "2", "--json", "-q"]
     res = runner.invoke(app, args)
-    assert res.exit_code == 1, res.output  # logs were rejected
+    assert res.exit_code == 3, res.output  # logs were rejected, the rest converted
     return {"args": args, "out": root / "ds", "wd": root / "wd", "summary": json.loads(res.stdout)}
 
 
@@ -205,7 +205,7 @@ def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
 def test_cluster_rerun_skips_done_tasks(cluster: dict[str, Any]) -> None:
     before = _snapshot(cluster["wd"] / "shards") | {"ds/" + k: v for k, v in _snapshot(cluster["out"]).items()}
     res = runner.invoke(app, cluster["args"])
-    assert res.exit_code == 1, res.output
+    assert res.exit_code == 3, res.output
     s = json.loads(res.stdout)
     assert s["skipped_tasks"] == [0, 1] and s["converted_tasks"] == [] and s["up_to_date"]
     after = _snapshot(cluster["wd"] / "shards") | {"ds/" + k: v for k, v in _snapshot(cluster["out"]).items()}

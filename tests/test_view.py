@@ -28,7 +28,10 @@ runner = CliRunner()
 
 def _read(path: Path) -> tuple[dict[str, pa.Table], list[Any]]:
     """entity path -> its temporal rows (one table), and the file's blueprint stores."""
-    from rerun.chunk import RrdReader
+    try:
+        from rerun.chunk import RrdReader  # rerun >= 0.41
+    except ImportError:
+        from rerun.experimental import RrdReader  # type: ignore[no-redef]  # rerun 0.33 to 0.40 (lerobot[viz])
 
     reader = RrdReader(path)
     parts: dict[str, list[pa.RecordBatch]] = {}
@@ -123,7 +126,7 @@ def test_raw_log_matches_conversion(small_logs: list[Path], small_dataset: Path,
 
 
 def test_cli_view(small_dataset: Path, tmp_path: Path) -> None:
-    r = runner.invoke(app, ["view", str(small_dataset), "-e", "0", "-e", "3", "--save", str(tmp_path / "v.rrd"),
+    r = runner.invoke(app, ["view", str(small_dataset), "-e", "0,3", "--save", str(tmp_path / "v.rrd"),
                             "--json", "--no-diff"])
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
@@ -136,10 +139,16 @@ def test_cli_view(small_dataset: Path, tmp_path: Path) -> None:
 
 
 def test_serve_binds_localhost(small_dataset: Path) -> None:
+    import rerun as rr
+
     port, web = free_port(), free_port()
-    p = subprocess.Popen([sys.executable, "-m", "tactool", "view", str(small_dataset), "--serve", "--port",
-                          str(port), "--web-port", str(web), "--no-diff", "--json"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    cmd = [sys.executable, "-m", "tactool", "view", str(small_dataset), "--serve", "--port", str(port),
+           "--web-port", str(web), "--no-diff", "--json"]
+    if not hasattr(rr, "GrpcServerSink"):  # rerun 0.33 (lerobot[viz]'s) binds every interface or nothing
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert done.returncode != 0 and "--host 0.0.0.0" in done.stderr and "Traceback" not in done.stderr
+        cmd += ["--host", "0.0.0.0"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 120
         line = ""

@@ -59,7 +59,7 @@ def test_wheel_ships_schemas_and_version(site: Path, tmp_path: Path) -> None:
 
 
 def test_wheel_converts_with_a_mapping_and_validates(site: Path, tmp_path: Path) -> None:
-    p = _tactool(site, tmp_path, "synth", "logs", "--episodes", "1", "--seconds", "1", "--scale", "0.15")
+    p = _tactool(site, tmp_path, "synth", "logs", "--num-episodes", "1", "--seconds", "1", "--scale", "0.15")
     assert p.returncode == 0, p.stderr
     log = next((tmp_path / "logs").iterdir())
     p = _tactool(site, tmp_path, "inspect", str(log), "--suggest-mapping", "rig.yaml")

@@ -20,6 +20,7 @@ from tactool.cli import export as export_cmd
 from tactool.cli import gate as gate_cmd
 from tactool.cli import inspect as inspect_cmd
 from tactool.cli import latent as latent_cmd
+from tactool.cli import push as push_cmd
 from tactool.cli import record as record_cmd
 from tactool.cli import stats as stats_cmd
 from tactool.cli import synth as synth_cmd
@@ -55,6 +56,7 @@ app.add_typer(experiment_cmd.app, name="experiment")
 app.add_typer(export_cmd.app, name="export")
 app.command("demo")(demo_cmd.demo)
 app.command("validate")(validate_cmd.validate)
+app.command("push")(push_cmd.push)
 
 
 def _version(value: bool) -> None:
@@ -81,11 +83,12 @@ def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks for
 
 
 def main() -> None:
-    """Exit status: 2 for a malformed command line (typer prints the usage: a bad choice or number, flags that
-    contradict each other; commands raise tactool.cli.common.usage_error), 1 for data that cannot be used (a
-    TactoolError, printed as one line: a log or dataset that cannot be read or fails its checks, a refused
-    overwrite), 130 after Ctrl-C."""
-    from tactool.errors import TactoolError, one_line
+    """Exit status (tactool.errors.EXIT_CODES, README's table): 2 for a malformed command line (typer prints the
+    usage: a bad choice or number, flags that contradict each other; commands raise
+    tactool.cli.common.usage_error), 1 for data that cannot be used (a TactoolError, printed as one line: a log
+    or dataset that cannot be read or fails its checks, a refused overwrite), 3 when a conversion rejected some
+    logs and wrote the rest, 130 after Ctrl-C."""
+    from tactool.errors import EXIT_INTERRUPTED, TactoolError, one_line
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tactool never reaches a model hub
     args = sys.argv[1:]
@@ -104,4 +107,4 @@ def main() -> None:
         err_console.print(f"[red]error:[/red] {escape(one_line(str(err), 2000))}")
         sys.exit(err.exit_code)
     except KeyboardInterrupt:
-        sys.exit(130)
+        sys.exit(EXIT_INTERRUPTED)

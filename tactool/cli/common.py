@@ -22,8 +22,14 @@ NewDatasetOpt = Annotated[Path | None, typer.Option(
     "--out", "-o", help="New dataset folder to write (refused if it exists, unless --overwrite).")]
 InPlaceOpt = Annotated[bool, typer.Option(
     "--in-place", help="Replace DATASET, keeping the original as DATASET.backup-<time> beside it.")]
-EpisodesOpt = Annotated[str | None, typer.Option("--episodes", help="Comma-separated episode indices (default: "
-                                                                    "all).")]
+EPISODES_HELP = "Episodes: 0,3,5-9 (5-9 inclusive; 2:5 is 2 to 4)"
+EpisodesOpt = Annotated[str | None, typer.Option("--episodes", "-e", help=f"{EPISODES_HELP}; default: all.")]
+RepoIdOpt = Annotated[str | None, typer.Option("--repo-id", help="The dataset by its repo id USER/NAME: the folder "
+                                               "$HF_LEROBOT_HOME/USER/NAME, as lerobot resolves it (or --root).")]
+RootOpt = Annotated[Path | None, typer.Option("--root", help="With --repo-id: the dataset's folder (lerobot's "
+                                              "--dataset.root).")]
+DatasetArg = Annotated[Path | None, typer.Argument(help="The dataset folder (or give --repo-id).",
+                                                   show_default=False)]
 MappingOpt = Annotated[Path | None, typer.Option("--mapping", "-m", help="Topic -> role mapping file (YAML/JSON) "
                                                                         "for reading logs.")]
 
@@ -39,16 +45,25 @@ def out_or_in_place(out: Path | None, in_place: bool) -> None:
 
 
 def index_list(text: str | None, option: str = "--episodes") -> list[int] | None:
-    """"0,3,7" -> [0, 3, 7]; None -> None (all)."""
+    """The one episode syntax ("0,3,5-9") -> [0, 3, 5, 6, 7, 8, 9]; None -> None (all)."""
+    from tactool.core.selection import parse_episodes
+
     if text is None:
         return None
     try:
-        out = [int(x) for x in text.split(",") if x.strip()]
+        return parse_episodes(text)
     except ValueError as err:
-        raise usage_error(f"{text!r}: give episode indices separated by commas, e.g. 0,3", option) from err
-    if not out or min(out) < 0:
-        raise usage_error(f"{text!r}: give episode indices >= 0 separated by commas, e.g. 0,3", option)
-    return out
+        raise usage_error(f"{text!r}: {err}", option) from err
+
+
+def dataset_arg(path: Path | None, repo_id: str | None, root: Path | None) -> Path:
+    """A read command's dataset from its path argument or --repo-id/--root (tactool.dataset.location)."""
+    from tactool.dataset.location import resolve
+
+    try:
+        return resolve(path, repo_id, root)
+    except ValueError as err:
+        raise usage_error(str(err), "DATASET", "--repo-id", "--root") from err
 
 
 def print_json(obj: Any) -> None:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.markup import escape
 
-from tactool.choices import ActionMode, Executor, StampPolicy, TactileStorage
+from tactool.choices import ActionMode, Executor, ImageFit, StampPolicy, TactileStorage
 from tactool.cli.common import (
     ConvertProgress,
     JsonOpt,
@@ -63,6 +63,15 @@ FpsOpt = Annotated[int, typer.Option("--fps", min=1, max=1000, help="Grid rate o
                                      "per 1/fps s.")]
 RobotTypeOpt = Annotated[str | None, typer.Option("--robot-type", help="info.json's robot_type (default: what the "
                                                   "log's driver says, e.g. franka; else unknown).")]
+ImageSizeOpt = Annotated[str | None, typer.Option("--image-size", metavar="HxW", help="Store every camera and "
+                                                 "tactile view at HxW (stock policies such as Diffusion need one "
+                                                 "size); the gate is still computed from the raw frames. "
+                                                 "Default: as recorded.")]
+ImageFitOpt = Annotated[ImageFit, typer.Option("--image-fit", help="With --image-size: pad (aspect ratio kept, "
+                                               "black borders) or crop (aspect ratio kept, centre cut).")]
+StateWithOpt = Annotated[str | None, typer.Option("--state-with", metavar="LIST", help="Append to observation.state, "
+                                                  "comma-separated: gate, rho, wrench, effort (so stock lerobot "
+                                                  "policies see contact).")]
 LogsArg = Annotated[list[Path], typer.Argument(help="Log files, bag folders, or folders that hold logs.")]
 
 
@@ -85,16 +94,42 @@ def _options(mapping: Path | None, task: str | None, action: ActionMode, tactile
         from tactool.mapping import load_mapping_file
 
         load_mapping_file(mapping)  # a bad mapping file fails now, not after lerobot has loaded
+    from tactool.core.imaging import parse_size
+    from tactool.core.state_with import parse_state_with
+
+    try:
+        size = parse_size(rest["image_size"]) if rest.get("image_size") else None
+        state_with = parse_state_with(rest.get("state_with"))
+    except ValueError as err:
+        raise usage_error(str(err), "--image-size" if "size" in str(err) else "--state-with") from err
     return ConvertOptions(
         mapping_file=mapping, task=task, action_mode=action, robot_type=rest.get("robot_type"),
         urdf=rest.get("urdf"), ee_link=rest.get("ee_link"), extras=_extras(rest.get("extras")),
         sync=SyncSettings(fps=rest.get("fps", 30), stamp_policy=stamps, image_tolerance_ms=tolerance_ms),
         writer=WriterOptions(tactile_storage=tactile_storage, vcodec=vcodec, crf=crf,
                              gate=gparams, gate_calibration=calibration, gate_resize=gate_resize,
-                             overwrite=rest.get("overwrite", False)),
+                             overwrite=rest.get("overwrite", False), image_size=size,
+                             image_fit=rest.get("image_fit", "pad"), state_with=state_with,
+                             repo_id=rest.get("repo_id")),
         resume=rest.get("resume", False), append=rest.get("append", False), salvage=salvage,
         workers=rest.get("workers", 1),
     )
+
+
+def _out_of(out: Path | None, repo_id: str | None) -> Path:
+    """--out, else the folder lerobot resolves --repo-id to."""
+    from tactool.dataset.location import check_repo_id, dataset_root
+
+    if repo_id is not None:
+        try:
+            check_repo_id(repo_id)
+        except ValueError as err:
+            raise usage_error(str(err), "--repo-id") from err
+    if out is not None:
+        return out
+    if repo_id is None:
+        raise usage_error("give --out FOLDER or --repo-id USER/NAME", "--out", "--repo-id")
+    return dataset_root(repo_id)
 
 
 def _extras(text: str | None) -> tuple[str, ...]:
@@ -140,7 +175,10 @@ class PoolProgress:
 
 def convert(
     logs: LogsArg,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder to create.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Dataset folder to create (default with --repo-id: "
+                                             "$HF_LEROBOT_HOME/USER/NAME, where lerobot looks for it).")] = None,
+    repo_id: Annotated[str | None, typer.Option("--repo-id", help="The dataset's name USER/NAME for lerobot and the "
+                                                "Hub (default: local/<folder>); recorded in the manifest.")] = None,
     mapping: MappingOpt = None,
     task: TaskOpt = None,
     action: ActionOpt = "auto",
@@ -156,6 +194,9 @@ def convert(
     urdf: UrdfOpt = None,
     ee_link: EeLinkOpt = None,
     extras: ExtrasOpt = None,
+    image_size: ImageSizeOpt = None,
+    image_fit: ImageFitOpt = "pad",
+    state_with: StateWithOpt = None,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset at --out (and discard "
                                             "what an interrupted run left).")] = False,
     resume: Annotated[bool, typer.Option("--resume", help="Finish an interrupted run: logs whose finished episodes "
@@ -163,6 +204,9 @@ def convert(
     append: Annotated[bool, typer.Option("--append", help="Add the logs to the dataset at --out; logs already in "
                                          "it (same content hash) are skipped.")] = False,
     salvage: SalvageOpt = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Show what would be converted: each log's streams, the "
+                                          "features they become, the mapping, what is left out or rejected; "
+                                          "reads the logs' indexes only and writes nothing.")] = False,
     workers: Annotated[int, typer.Option("--workers", "-j", min=1, help="Convert this many logs at once, each in a "
                                          "process of its own (the cores are shared among them); the dataset is "
                                          "the same as with one.")] = 1,
@@ -171,8 +215,8 @@ def convert(
 ) -> None:
     """Convert ROS1/ROS2 bags, MCAP files and folders into a LeRobot v3.0 dataset with the contact gate.
 
-    Each log becomes one episode on a grid (30 Hz unless --fps). Logs that cannot be read are listed and skipped; the
-    exit status is non-zero if any was rejected.
+    Each log becomes one episode on a grid (30 Hz unless --fps). Logs that cannot be read are listed and skipped;
+    the exit status is then 3 (the others converted) or 1 (none was).
 
     Examples:
 
@@ -191,18 +235,29 @@ def convert(
       tactool convert tuesday/ --out ds --append     # add a day's logs to a dataset
 
       tactool convert ur5_logs/ --out ds --fps 15 --robot-type ur5e --urdf ur5e.urdf
+
+      tactool convert logs/ --out ds --image-size 240x320 --state-with gate,rho   # for stock lerobot policies
+
+      tactool convert logs/ --out ds --dry-run       # what would be converted, nothing written
+
+      tactool convert logs/ --repo-id me/peel        # into $HF_LEROBOT_HOME/me/peel, as lerobot-train finds it
     """
     from tactool.convert import convert as run
     from tactool.errors import TactoolError
 
     if overwrite and append:
         raise usage_error("choose one", "--overwrite", "--append")
-    if out.exists() and not (overwrite or append or resume):
+    out = _out_of(out, repo_id)
+    if out.exists() and not (overwrite or append or resume or dry_run):
         raise TactoolError(f"{out} already exists (use --overwrite to replace it, or --append to add to it)")
     found = _found(logs)
     opts = _options(mapping, task, action, tactile_storage, vcodec, crf, gate_resize, gate_params, stamps,
                     tolerance_ms, salvage, overwrite=overwrite, resume=resume, append=append, workers=workers,
-                    fps=fps, robot_type=robot_type, urdf=urdf, ee_link=ee_link, extras=extras)
+                    fps=fps, robot_type=robot_type, urdf=urdf, ee_link=ee_link, extras=extras,
+                    image_size=image_size, image_fit=image_fit, state_with=state_with, repo_id=repo_id)
+    if dry_run:
+        _dry_run(found, out, opts, as_json)
+        return
     preload_lerobot(quiet or as_json)
     with progress_bar(quiet or as_json) as bar:
         parallel = workers > 1 and len(found) > 1
@@ -225,7 +280,41 @@ def convert(
             console.print(f"skipped {escape(s['path'])}: {escape(s['reason'])}")
         _print_rejected(res.rejected)
     if res.rejected or res.out is None:
-        raise typer.Exit(1)
+        raise typer.Exit(_rejected_status(res.out is not None))
+
+
+def _dry_run(found: list[Path], out: Path, opts: ConvertOptions, as_json: bool) -> None:
+    from tactool.convert.dryrun import dry_run
+
+    plan = dry_run(found, out, opts)
+    if as_json:
+        print_json(plan)
+    else:
+        console.print(f"{escape(str(out))}: {plan['target']}")
+        for p in plan["logs"]:
+            if "error" in p:
+                err_console.print(f"[red]would reject[/red] {escape(p['error'])}")
+                continue
+            console.print(f"{escape(p['path'])} ({p['format']}, {p['duration_s']:.1f} s, about {p['frames_about']} "
+                          f"frames): task {escape(repr(p['task']))}")
+            for key, topic in p["features"].items():
+                console.print(f"  {key:<34} <- {escape(topic)}")
+            for role, topic in p["streams"].items():
+                console.print(f"  {role:<34} <- {escape(topic)}")
+            for lo in p["left_out"]:
+                console.print(f"  [dim]left out {escape(lo['topic'])} ({escape(lo['msgtype'])}): "
+                              f"{escape(lo['why'])}[/dim]")
+        console.print(f"{plan['would_convert']} log(s) would be converted, {plan['would_reject']} rejected; "
+                      "nothing was written")
+    if plan["would_reject"]:
+        raise typer.Exit(_rejected_status(plan["would_convert"] > 0))
+
+
+def _rejected_status(written: bool) -> int:
+    """3 when the dataset was written without the rejected logs, 1 when nothing was."""
+    from tactool.errors import EXIT_ERROR, EXIT_PARTIAL
+
+    return EXIT_PARTIAL if written else EXIT_ERROR
 
 
 def _print_rejected(rejected: list[dict[str, str]]) -> None:
@@ -247,9 +336,9 @@ def cluster_convert(
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset folder the shards are aggregated into.")],
     workdir: Annotated[Path, typer.Option("--workdir", "-w", help="Work folder: the plan, the shard datasets and "
                                           "the engine's logs (on a cluster: a filesystem every node sees).")],
-    executor: Annotated[Executor, typer.Option("--executor", "-e", help="local (processes on this machine) or "
+    executor: Annotated[Executor, typer.Option("--executor", help="local (processes on this machine) or "
                                                "slurm (a job array, and the aggregate as a job after it).")] = "local",
-    tasks: Annotated[int | None, typer.Option("--tasks", "-t", min=1, help="Number of tasks (shards); task r gets "
+    tasks: Annotated[int | None, typer.Option("--tasks", min=1, help="Number of tasks (shards); task r gets "
                                               "the r-th contiguous block of the logs (default: one per log; a rerun "
                                               "keeps the work folder's).")] = None,
     workers_per_task: Annotated[int, typer.Option("--workers-per-task", min=1, help="Processes each task converts "
@@ -271,6 +360,9 @@ def cluster_convert(
     urdf: UrdfOpt = None,
     ee_link: EeLinkOpt = None,
     extras: ExtrasOpt = None,
+    image_size: ImageSizeOpt = None,
+    image_fit: ImageFitOpt = "pad",
+    state_with: StateWithOpt = None,
     salvage: SalvageOpt = False,
     overwrite: OverwriteOpt = False,
     slurm_partition: Annotated[str | None, typer.Option("--slurm-partition", help="Slurm partition (required with "
@@ -317,7 +409,8 @@ def cluster_convert(
     opts = _options(mapping.resolve() if mapping else None, task, action, tactile_storage, vcodec, crf,
                     gate_resize, gate_params, stamps, tolerance_ms, salvage, fps=fps, robot_type=robot_type,
                     urdf=urdf.resolve() if urdf else None, ee_link=ee_link,
-                    extras=extras)  # tasks may run in another folder
+                    extras=extras, image_size=image_size, image_fit=image_fit,
+                    state_with=state_with)  # tasks may run in another folder
     if executor == "local":
         preload_lerobot(quiet or as_json)
         with progress_bar(quiet or as_json) as bar:
@@ -352,7 +445,7 @@ def cluster_convert(
                       f" and the aggregate as job {run.jobs['aggregate']} (after it); "
                       f"follow with: tactool cluster status --workdir {escape(str(workdir))}")
     if agg is not None and agg.rejected:
-        raise typer.Exit(1)
+        raise typer.Exit(_rejected_status(True))
 
 
 @cluster_app.command("aggregate")
@@ -384,7 +477,7 @@ def cluster_aggregate(
                       f"{res.episodes} episode(s), {res.frames} frames")
         _print_rejected(res.rejected)
     if res.rejected:
-        raise typer.Exit(1)
+        raise typer.Exit(_rejected_status(True))
 
 
 @cluster_app.command("status")

@@ -1,5 +1,6 @@
-"""`tactool curate`: filter, trim, split, merge and label datasets; each writes a new dataset (or replaces
-the input with --in-place, keeping a backup) and records itself in the manifest's provenance."""
+"""`tactool curate`: filter, trim, split, merge and label datasets, resize their views and extend their state;
+each writes a new dataset (or replaces the input with --in-place, keeping a backup) and records itself in the
+manifest's provenance."""
 
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
+from tactool.choices import ImageFit
+from tactool.cli.annotate import annotate as annotate_cmd
 from tactool.cli.common import (
+    EPISODES_HELP,
     InPlaceOpt,
     JsonOpt,
     NewDatasetOpt,
@@ -21,6 +25,7 @@ from tactool.cli.common import (
     console,
     err_console,
     out_or_in_place,
+    preload_lerobot,
     print_json,
     progress_bar,
     usage_error,
@@ -33,7 +38,10 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, help=(
     "  tactool curate trim DS --out NEW\n\n"
     "  tactool curate split DS --in-place --val 0.1 --test 0.1\n\n"
     "  tactool curate merge A B C --out M\n\n"
-    "  tactool curate label DS --in-place --episode 3 --failure"))
+    "  tactool curate label DS --in-place --episode 3 --failure\n\n"
+    "  tactool curate resize DS --out NEW --size 224x224 --state-with gate,rho\n\n"
+    "  tactool curate state DS --in-place --with gate,rho\n\n"
+    "  tactool curate annotate DS --out NEW"))
 
 DatasetArg = Annotated[Path, typer.Argument(help="tactool LeRobot v3.0 dataset folder.")]
 
@@ -49,6 +57,21 @@ def _progress(quiet: bool, what: str) -> Iterator[Any]:
     with progress_bar(quiet or not err_console.is_terminal) as bar:
         task = bar.add_task(what, total=None)
         yield lambda stage: bar.update(task, description=f"{what}: {stage}")
+
+
+@contextmanager
+def _frames_bar(quiet: bool, what: str) -> Iterator[Any]:
+    """A bar over frames: yields the (done, total) callback of long per-frame work."""
+    with progress_bar(quiet or not err_console.is_terminal) as bar:
+        task: Any = None
+
+        def update(done: int, total: int) -> None:
+            nonlocal task
+            if task is None:
+                task = bar.add_task(what, total=total)
+            bar.update(task, completed=done)
+
+        yield update
 
 
 def _written(res: Any) -> dict[str, Any]:
@@ -98,8 +121,8 @@ def filter_cmd(
     failure: bool = typer.Option(False, "--failure", help="Keep episodes labelled failed."),
     unlabeled: bool = typer.Option(False, "--unlabeled", help="Keep episodes without a success label."),
     task: list[str] = typer.Option([], "--task", help="Keep episodes of this task; repeatable."),
-    episodes: str | None = typer.Option(None, "--episodes", help="Keep only these episodes: 0,3,7 or 2:5."),
-    drop: str | None = typer.Option(None, "--drop", help="Drop these episodes: 1,2 or 4:6."),
+    episodes: str | None = typer.Option(None, "--episodes", "-e", help=f"Keep only these. {EPISODES_HELP}."),
+    drop: str | None = typer.Option(None, "--drop", help="Drop these episodes (the same syntax as --episodes)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be kept and dropped; write nothing."),
     compact: bool = typer.Option(False, "--compact", help="Re-encode video files so dropped episodes leave no "
                                  "unused bytes (lossy; by default videos are kept as they are)."),
@@ -168,7 +191,7 @@ def trim_cmd(
                                            "scale) that counts as commanded motion."),
     action_threshold: float = typer.Option(1e-4, "--action-threshold", help="Change of any action dimension "
                                            "between frames that counts as commanded motion (m, rad, gripper)."),
-    episodes: str | None = typer.Option(None, "--episodes", help="Trim only these episodes: 0,3 or 2:5."),
+    episodes: str | None = typer.Option(None, "--episodes", "-e", help=f"Trim only these. {EPISODES_HELP}."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Show what would be cut; write nothing."),
     compact: bool = typer.Option(False, "--compact", help="Re-encode video files without the cut frames "
                                  "(lossy; by default videos are kept and only the episodes' spans move)."),
@@ -306,7 +329,8 @@ def label_cmd(
     out: NewDatasetOpt = None,
     in_place: InPlaceOpt = False,
     overwrite: OverwriteOpt = False,
-    episode: str | None = typer.Option(None, "--episode", "-e", help="Episode(s) to label: 3, or 3,5, or 2:6."),
+    episode: str | None = typer.Option(None, "--episodes", "-e", "--episode", help=f"The episodes to label. "
+                                       f"{EPISODES_HELP}."),
     success: bool = typer.Option(False, "--success", help="Label them successful."),
     failure: bool = typer.Option(False, "--failure", help="Label them failed."),
     unlabeled: bool = typer.Option(False, "--unlabeled", help="Remove their success label."),
@@ -323,9 +347,9 @@ def label_cmd(
 
     Examples:
 
-      tactool curate label ds --in-place --episode 3 --failure --note "dropped the tile"
+      tactool curate label ds --in-place --episodes 3 --failure --note "dropped the tile"
 
-      tactool curate label ds --out ds2 --episode 0:10 --task "peel the cucumber"
+      tactool curate label ds --out ds2 --episodes 0-9 --task "peel the cucumber"
 
       tactool curate label ds --in-place --csv labels.csv
     """
@@ -337,10 +361,10 @@ def label_cmd(
     if len(flags) > 1:
         raise usage_error("give one of them", "--success", "--failure", "--unlabeled")
     if episode is None and (flags or task is not None or note is not None):
-        raise usage_error("--success/--failure/--unlabeled, --task and --note need --episode", "--episode")
+        raise usage_error("--success/--failure/--unlabeled, --task and --note need --episodes", "--episodes")
     changes = read_csv(csv_file) if csv_file is not None else []
     if episode is not None:
-        eps = parse_episodes(episode, load(dataset).n, dataset, "--episode")
+        eps = parse_episodes(episode, load(dataset).n, dataset, "--episodes")
         changes += [Change(e, flags[0] if flags else None, task, note) for e in eps]
     with _progress(quiet or as_json, f"label {dataset.name}") as say:
         res = label_dataset(dataset, out, changes, in_place=in_place, overwrite=overwrite, progress=say)
@@ -358,3 +382,130 @@ def label_cmd(
                       escape("; ".join(r["notes"])[:60]), ", ".join(r["changed"]))
     console.print(table)
     _report(res.written)
+
+
+StateWithText = "comma-separated: gate, rho, wrench, effort (names contact_gate, contact_rho, wrench_*, effort_*)"
+
+
+@app.command("resize")
+def resize_cmd(
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
+    size: str = typer.Option(..., "--size", metavar="HxW", help="Store every camera and tactile view at HEIGHTx"
+                             "WIDTH, e.g. 224x224."),
+    fit: ImageFit = typer.Option("pad", "--fit", help="pad (aspect ratio kept, black borders) or crop (aspect "
+                                 "ratio kept, centre cut)."),
+    state_with: str | None = typer.Option(None, "--state-with", metavar="LIST", help="Also append to "
+                                          f"observation.state, {StateWithText}."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Store every camera and tactile view at one size (stock policies such as Diffusion need one).
+
+    Diffusion Policy refuses image features of different shapes. The dataset is rebuilt through lerobot's
+    writer with its own video encoder settings: the videos are re-encoded (lossy, a second generation of
+    compression); images stored as PNG stay lossless. Every other column is copied bit for bit. The gate
+    columns are kept: they were computed from the raw frames at ingest, and the manifest's "images" section
+    says so.
+
+    Examples:
+
+      tactool curate resize ds --out ds-224 --size 224x224
+
+      tactool curate resize ds --out ds-dp --size 96x96 --fit crop --state-with gate,rho
+    """
+    from tactool.core.imaging import parse_size
+    from tactool.core.state_with import parse_state_with
+    from tactool.curate.resize import resize_dataset
+
+    _target(out, in_place)
+    try:
+        hw = parse_size(size, "--size")
+    except ValueError as err:
+        raise usage_error(str(err), "--size") from err
+    try:
+        items = parse_state_with(state_with)
+    except ValueError as err:
+        raise usage_error(str(err), "--state-with") from err
+    silent = quiet or as_json
+    preload_lerobot(silent)
+    with _frames_bar(silent, f"resize {dataset.name}") as update:
+        res = resize_dataset(dataset, out, hw, fit, state_with=items, in_place=in_place, overwrite=overwrite,
+                             progress=update)
+    summary = {"source": str(dataset), "out": str(res.out), "backup": None if res.backup is None else str(res.backup),
+               "episodes": res.episodes, "frames": res.frames, "size": list(res.size), "fit": res.fit,
+               "resized": res.resized, "state_with": res.state_with, "state_added": res.state_added,
+               "state_names": res.state_names,
+               "seconds": round(res.seconds, 3), "notes": res.notes}
+    if as_json:
+        print_json(summary)
+        return
+    if quiet:
+        return
+    h, w = res.size
+    console.print(f"wrote {escape(str(res.out))}: {res.episodes} episode(s), {res.frames} frames; "
+                  f"{len(res.resized)} view(s) stored at {h}x{w} ({res.fit}) in {res.seconds:.1f} s")
+    console.print("[yellow]re-encoded[/yellow] the videos with the dataset's encoder settings: lossy, a second "
+                  "generation of compression; the gate columns are kept (computed from the raw frames at ingest)")
+    if res.state_names is not None:
+        console.print(f"observation.state: {len(res.state_names)} values (+ {escape(', '.join(res.state_added))})")
+    if res.backup is not None:
+        console.print(f"the original is kept at {escape(str(res.backup))}")
+    for note in res.notes:
+        err_console.print(f"[yellow]note:[/yellow] {escape(note)}")
+
+
+@app.command("state")
+def state_cmd(
+    dataset: DatasetArg,
+    out: NewDatasetOpt = None,
+    in_place: InPlaceOpt = False,
+    overwrite: OverwriteOpt = False,
+    with_: str = typer.Option(..., "--with", "--state-with", metavar="LIST", help=f"Append to observation.state, "
+                              f"{StateWithText}."),
+    as_json: JsonOpt = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Append contact (and force) values to observation.state, where stock lerobot policies look.
+
+    ACT, Diffusion, SmolVLA and pi0 read the state vector only; this is how they see contact. Only the state
+    column is rewritten (its stats recomputed); videos and images are hardlinked, nothing is re-encoded. The
+    manifest records the items in "state_with" and the new "state_names".
+
+    Examples:
+
+      tactool curate state ds --out ds-contact --with gate,rho
+
+      tactool curate state ds --in-place --with gate,rho,wrench
+    """
+    from tactool.core.state_with import parse_state_with
+    from tactool.curate.state import state_dataset
+
+    _target(out, in_place)
+    try:
+        items = parse_state_with(with_)
+    except ValueError as err:
+        raise usage_error(str(err), "--with") from err
+    if not items:
+        raise usage_error("name at least one of gate, rho, wrench, effort", "--with")
+    with _progress(quiet or as_json, f"state {dataset.name}") as say:
+        say("rewriting observation.state")
+        res = state_dataset(dataset, out, items, in_place=in_place, overwrite=overwrite)
+    summary = {"source": str(dataset), "out": str(res.out), "backup": None if res.backup is None else str(res.backup),
+               "episodes": res.episodes, "frames": res.frames, "added": res.added, "state_with": res.state_with,
+               "state_names": res.state_names}
+    if as_json:
+        print_json(summary)
+        return
+    if quiet:
+        return
+    console.print(f"wrote {escape(str(res.out))}: observation.state {len(res.state_names) - len(res.added)} -> "
+                  f"{len(res.state_names)} values (+ {escape(', '.join(res.added))}), {res.frames} frames; "
+                  "nothing re-encoded")
+    if res.backup is not None:
+        console.print(f"the original is kept at {escape(str(res.backup))}")
+
+
+app.command("annotate")(annotate_cmd)

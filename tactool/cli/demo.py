@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the demo's outputs.")] = Path("tactool-demo"),
-    episodes: Annotated[int, typer.Option("--episodes", "-n", min=1)] = 3,
+    episodes: Annotated[int, typer.Option("--num-episodes", "-n", min=1)] = 3,
     seconds: Annotated[float, typer.Option("--seconds", "-s", min=1.0)] = 6.0,
     scale: Annotated[float, typer.Option("--scale", min=0.05, max=1.0, help="Resolution factor of the logs.")] = 0.5,
     fmt: Annotated[LogFormat, typer.Option("--format", "-f", help="Container format of the synthetic logs.")] = "mcap",
@@ -41,7 +41,7 @@ def demo(
 
     Example:
 
-      tactool demo --out /tmp/demo --episodes 2 --seconds 4
+      tactool demo --out /tmp/demo --num-episodes 2 --seconds 4
     """
     from tactool.demo import DemoOptions, prepare, run_demo
 

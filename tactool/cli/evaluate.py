@@ -27,7 +27,7 @@ def _sample_options(steps: int, sampler: str, seed: int) -> Any:
 def infer(
     run: Path = typer.Argument(..., help="A run folder of `tactool train`."),
     dataset: Path = typer.Argument(..., help="A dataset with the schema the run was trained on."),
-    episode: int = typer.Option(..., "--episode", "-e", min=0),
+    episode: int = typer.Option(..., "--episode", min=0, help="The episode to predict over."),
     out: Path = typer.Option(Path("infer"), "--out", "-o", help="Folder for predictions.parquet."),
     every: int = typer.Option(1, "--every", min=1, help="Predict at every N-th frame."),
     cache: str = typer.Option("none", "--cache", help=CACHE_HELP),

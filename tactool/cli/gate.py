@@ -16,7 +16,10 @@ from tactool.cli.common import (
     NewDatasetOpt,
     OverwriteOpt,
     QuietOpt,
+    RepoIdOpt,
+    RootOpt,
     console,
+    dataset_arg,
     err_console,
     index_list,
     out_or_in_place,
@@ -71,11 +74,14 @@ def _params(params_file: Path | None, **given: float | None) -> tuple[Any, dict[
 
 @app.command("apply")
 def apply(
-    dataset: Path = typer.Argument(..., help="LeRobot v3.0 dataset folder."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="LeRobot v3.0 dataset folder. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     out: NewDatasetOpt = None,
     in_place: InPlaceOpt = False,
     overwrite: OverwriteOpt = False,
-    tactile: list[str] | None = typer.Option(None, "--tactile", "-t", help=TACTILE_HELP),
+    tactile: list[str] | None = typer.Option(None, "--tactile", help=TACTILE_HELP),
     left: str | None = typer.Option(None, "--left", help=LEFT_HELP),
     right: str | None = typer.Option(None, "--right", help=RIGHT_HELP),
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file (`gate calibrate "
@@ -106,8 +112,10 @@ def apply(
 
       tactool gate other_ds --out other_gated --left observation.images.gel_l --right observation.images.gel_r
 
-      tactool gate xense_ds --out gated -t observation.images.sensor_OG000344 -t observation.images.sensor_OG000345
+      tactool gate xense_ds --out gated --tactile observation.images.sensor_OG000344 \
+        --tactile observation.images.sensor_OG000345
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.contact.recompute import RegateOptions, recompute
     from tactool.contact.views import resolve_views
     from tactool.dataset.meta import info
@@ -161,10 +169,13 @@ def operating_point_warning(rho_median: float, params: Any, dataset: Path) -> st
 
 @app.command("codec-error")
 def codec_error_cmd(
-    dataset: Path = typer.Argument(..., help="Dataset whose tactile frames are stored as video."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="Dataset whose tactile frames are stored as video. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     reference: Path | None = typer.Option(None, "--reference", "-r", help="A lossless copy of the dataset "
                                           "(--tactile-storage image); default: its source logs."),
-    tactile: list[str] | None = typer.Option(None, "--tactile", "-t", help=TACTILE_HELP),
+    tactile: list[str] | None = typer.Option(None, "--tactile", help=TACTILE_HELP),
     left: str | None = typer.Option(None, "--left", help=LEFT_HELP),
     right: str | None = typer.Option(None, "--right", help=RIGHT_HELP),
     params_file: Path | None = typer.Option(None, "--params", help="Gate parameters file; default: the "
@@ -184,6 +195,7 @@ def codec_error_cmd(
 
       tactool gate codec-error ds --reference ds-lossless --json
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.contact.codec_error import codec_error
     from tactool.contact.params_file import load_params_file
     from tactool.contact.views import resolve_views
@@ -217,12 +229,15 @@ def codec_error_cmd(
 
 @app.command("calibrate")
 def calibrate_cmd(
-    dataset: Path = typer.Argument(..., help="Dataset with observation.contact.rho (run `tactool gate` first "
-                                   "on one that lacks it)."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="Dataset with observation.contact.rho (run `tactool gate` first "
+                                   "on one that lacks it). Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     rest: list[str] = typer.Option([], "--rest", help="Frames at rest, EPISODE:FIRST-LAST (repeatable); "
                                    "default: a robust rule finds them."),
     n_sigma: float = typer.Option(2.0, "--n-sigma", min=0.0, help="m = rest median + N sigma."),
-    write: Path | None = typer.Option(None, "--write", "-w", help="Write the calibrated parameters to this "
+    write: Path | None = typer.Option(None, "--write", help="Write the calibrated parameters to this "
                                       "file, for `tactool gate --params` and `tactool convert --gate-params`."),
     plot: Path | None = typer.Option(None, "--plot", help="Save the gate curves (paper vs calibrated) here "
                                      "(.png, .svg or .pdf)."),
@@ -241,6 +256,7 @@ def calibrate_cmd(
 
       tactool convert logs/ --out ds2 --gate-params gelsight.json
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.contact.calibrate import RestSpec, calibrate
     from tactool.contact.params_file import write_params_file
     from tactool.core.gate import GateParams

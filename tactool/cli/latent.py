@@ -12,8 +12,11 @@ from tactool.cli.common import (
     EpisodesOpt,
     JsonOpt,
     QuietOpt,
+    RepoIdOpt,
+    RootOpt,
     StageBars,
     console,
+    dataset_arg,
     index_list,
     print_json,
     progress_bar,
@@ -35,7 +38,10 @@ def _sides(text: str) -> tuple[str, ...]:
 
 @app.command("train-vae")
 def train_vae(
-    dataset: Path = typer.Argument(..., help="LeRobot dataset with tactile image/video features."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="LeRobot dataset with tactile image/video features. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     out: Path = typer.Option(..., "--out", "-o", help="Folder for model.safetensors and config.json."),
     epochs: int = typer.Option(30, "--epochs", min=1),
     batch: int = typer.Option(32, "--batch", min=1),
@@ -58,6 +64,7 @@ def train_vae(
 
       tactool latent train-vae ds --out vae --epochs 10 --size 96 --seed 1
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.errors import TactoolError
     from tactool.latent.tactile_vae import train_vae as run
 
@@ -77,9 +84,12 @@ def train_vae(
 
 @app.command("encode")
 def encode(
-    dataset: Path = typer.Argument(..., help="LeRobot dataset with tactile image/video features."),
-    encoder: EncoderName = typer.Option(..., "--encoder", "-e", help=ENCODER_HELP + "."),
-    weights: Path | None = typer.Option(None, "--weights", "-w", help="Local model folder or file (wan, "
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="LeRobot dataset with tactile image/video features. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
+    encoder: EncoderName = typer.Option(..., "--encoder", help=ENCODER_HELP + "."),
+    weights: Path | None = typer.Option(None, "--weights", help="Local model folder or file (wan, "
                                         "diffusers-kl: a diffusers folder or .safetensors; tactool: train-vae's "
                                         "folder). Never downloaded."),
     out: Path = typer.Option(..., "--out", "-o", help="Latents parquet to write."),
@@ -105,6 +115,7 @@ def encode(
 
       tactool latent encode ds --encoder pixels --out pixels.parquet
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.latent.encode import encode_dataset, write_latents
     from tactool.latent.encoders import make_encoder
 
@@ -126,15 +137,18 @@ def encode(
 
 
 def tsne(
-    source: Path = typer.Argument(..., help="A LeRobot dataset, or a latents parquet from `tactool latent "
-                                  "encode`."),
+    source: Path | None = typer.Argument(
+        None, show_default=False, help="A LeRobot dataset, or a latents parquet from `tactool latent "
+                                  "encode`. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     out: Path = typer.Option(..., "--out", "-o", help="Folder for embedding.parquet, tsne.png, "
                              "separability.json (created; files in it are replaced)."),
     label: str = typer.Option("phase", "--label", "-l", help="task | phase | episode | side | FEATURE | "
                               "FEATURE[i] (a numeric feature is binned into quartiles for the metrics)."),
-    encoder: Annotated[EncoderName, typer.Option("--encoder", "-e", help=ENCODER_HELP + " (for a "
+    encoder: Annotated[EncoderName, typer.Option("--encoder", help=ENCODER_HELP + " (for a "
                                                  "dataset).")] = "tactool",
-    weights: Path | None = typer.Option(None, "--weights", "-w", help="Model folder or file; with --encoder "
+    weights: Path | None = typer.Option(None, "--weights", help="Model folder or file; with --encoder "
                                         "tactool and none given, a VAE is trained on the dataset into OUT/vae."),
     perplexity: float = typer.Option(30.0, "--perplexity", min=1.0),
     seed: int = typer.Option(0, "--seed"),
@@ -160,6 +174,7 @@ def tsne(
 
       tactool tsne latents.parquet --out t --label observation.contact.gate
     """
+    source = dataset_arg(source, repo_id, root)
     from tactool.latent.run import TsneRun, run_tsne
     from tactool.latent.tsne import TsneOptions
 

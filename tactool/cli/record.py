@@ -101,10 +101,10 @@ def record(
     operator: str = typer.Option(None, "--operator", help="Who teleoperates; stored with every episode."),
     rig_file: Path = typer.Option(None, "--rig", help="Rig file: the devices and their roles (docs/RECORD.md)."),
     sim: bool = typer.Option(False, "--sim", help="Record the simulated rig (synthetic devices in real time)."),
-    episodes: int = typer.Option(None, "--episodes", "-n", min=1, help="Record this many episodes of --seconds "
+    episodes: int = typer.Option(None, "--num-episodes", "-n", min=1, help="Record this many episodes of --seconds "
                                  "each with no person at the controls."),
     seconds: float = typer.Option(None, "--seconds", "-s", min=0.5, help="Length of each episode with "
-                                  "--episodes; otherwise the longest an episode may run."),
+                                  "--num-episodes; otherwise the longest an episode may run."),
     sim_task: Annotated[SynthTaskOrMixed, typer.Option("--sim-task", help="The simulated rig's task (as tactool "
                                                        "synth --task).")] = "peel-cucumber",
     sim_scale: float = typer.Option(0.25, "--sim-scale", min=0.05, max=1.0, help="The simulated images' "
@@ -131,7 +131,7 @@ def record(
 
     Examples:
 
-      tactool record --sim --episodes 3 --seconds 10 --out day1/
+      tactool record --sim --num-episodes 3 --seconds 10 --out day1/
 
       tactool record --rig rig.yaml --task "peel the cucumber" --operator alice --out day1/
 
@@ -142,7 +142,7 @@ def record(
     if sim == (rig_file is not None):
         raise usage_error("give either --rig RIG.yaml or --sim", "--rig", "--sim")
     if episodes is not None and seconds is None:
-        raise usage_error("--episodes needs --seconds (how long each episode runs)", "--seconds")
+        raise usage_error("--num-episodes needs --seconds (how long each episode runs)", "--seconds")
     if preview and preview_save is not None:
         raise usage_error("give --preview or --preview-save, not both", "--preview", "--preview-save")
 

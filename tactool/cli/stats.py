@@ -7,11 +7,24 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import JsonOpt, QuietOpt, console, err_console, print_json, usage_error
+from tactool.cli.common import (
+    JsonOpt,
+    QuietOpt,
+    RepoIdOpt,
+    RootOpt,
+    console,
+    dataset_arg,
+    err_console,
+    print_json,
+    usage_error,
+)
 
 
 def stats(
-    dataset: Path = typer.Argument(..., help="LeRobot v3.0 dataset folder."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="LeRobot v3.0 dataset folder. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     out: Path = typer.Option(..., "--out", "-o", help="Folder for gate_stats.json, dataset_stats.json, "
                              "figures/ and report.html (created; files in it are replaced)."),
     sample: int | None = typer.Option(None, "--sample", min=1, help="Gate statistics over K random episodes "
@@ -42,6 +55,7 @@ def stats(
 
       tactool stats ds --out r --json | jq .gate.rho
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from dataclasses import replace
 
     from tactool.core.phases import PhaseParams

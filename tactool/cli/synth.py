@@ -14,7 +14,7 @@ from tactool.cli.common import JsonOpt, QuietOpt, console, print_json, progress_
 def synth(
     out_dir: Path = typer.Argument(..., help="Folder to write the logs into (one log per episode)."),
     fmt: Annotated[LogFormat, typer.Option("--format", "-f", help="Container format of the logs.")] = "mcap",
-    episodes: int = typer.Option(3, "--episodes", "-n", min=1, help="Number of episodes (logs)."),
+    episodes: int = typer.Option(3, "--num-episodes", "-n", min=1, help="Number of episodes (logs)."),
     seconds: float = typer.Option(10.0, "--seconds", "-s", min=0.5, help="Length of each episode."),
     task: Annotated[SynthTaskOrMixed, typer.Option("--task", "-t", help="The task demonstrated; mixed: each "
                                                    "episode the next task in turn.")] = "peel-cucumber",
@@ -49,11 +49,11 @@ def synth(
 
     Examples:
 
-      tactool synth logs/ --format rosbag1 --episodes 5 --seconds 20
+      tactool synth logs/ --format rosbag1 --num-episodes 5 --seconds 20
 
       tactool synth logs/ --format folder --task mixed --scale 0.5
 
-      tactool synth logs/ --task play-mahjong --cue --episodes 40 --seconds 6 --scale 0.25
+      tactool synth logs/ --task play-mahjong --cue --num-episodes 40 --seconds 6 --scale 0.25
 
       tactool synth logs/ --robot arm6 --tactile-type taxel --ft-hz 500
     """

@@ -9,13 +9,26 @@ from typing import Any
 import typer
 
 from tactool.choices import EncoderName
-from tactool.cli.common import JsonOpt, QuietOpt, console, print_json, progress_bar, usage_error
+from tactool.cli.common import (
+    JsonOpt,
+    QuietOpt,
+    RepoIdOpt,
+    RootOpt,
+    console,
+    dataset_arg,
+    print_json,
+    progress_bar,
+    usage_error,
+)
 
 VARIANT_HELP = "visual-wam | vt-wam | vt-wam-bias (the paper's ablation), optionally with a size suffix"
 
 
 def train(
-    dataset: Path = typer.Argument(..., help="A tactool LeRobot dataset."),
+    dataset: Path | None = typer.Argument(
+        None, show_default=False, help="A tactool LeRobot dataset. Or give --repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
     out: Path = typer.Option(..., "--out", "-o", help="Run folder (weights, config, normalisation, schema, "
                              "losses.csv, state/ for --resume)."),
     config: str = typer.Option("vt-wam-bias", "--config", "-c", help=VARIANT_HELP),
@@ -23,9 +36,9 @@ def train(
     steps: int = typer.Option(1000, "--steps", min=1),
     batch: int = typer.Option(16, "--batch", min=1, help="Samples per step (per process under torchrun)."),
     lr: float = typer.Option(1e-4, "--lr", min=0.0, help="Peak learning rate (paper: 1e-4)."),
-    encoder: EncoderName = typer.Option("pixels", "--encoder", "-e", help="Encoder of every image stream's "
+    encoder: EncoderName = typer.Option("pixels", "--encoder", help="Encoder of every image stream's "
                                         "latents."),
-    weights: Path | None = typer.Option(None, "--weights", "-w", help="Local encoder weights (wan, "
+    weights: Path | None = typer.Option(None, "--weights", help="Local encoder weights (wan, "
                                         "diffusers-kl, tactool); never downloaded."),
     side: int = typer.Option(16, "--side", min=1, help="pixels encoder: latent side (16 keeps the tiny model's "
                              "patches narrower than its width)."),
@@ -73,6 +86,7 @@ def train(
 
       tactool train datasets/peel --size base --encoder wan --weights ~/models/Wan2.1-VAE --out runs/base
     """
+    dataset = dataset_arg(dataset, repo_id, root)
     from tactool.model.config import make_config
     from tactool.model.train import EncoderSpec, TrainOptions, check_out
     from tactool.model.train import train as run

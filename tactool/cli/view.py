@@ -8,13 +8,31 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import JsonOpt, MappingOpt, QuietOpt, console, err_console, print_json, usage_error
+from tactool.cli.common import (
+    EpisodesOpt,
+    JsonOpt,
+    MappingOpt,
+    QuietOpt,
+    RepoIdOpt,
+    RootOpt,
+    console,
+    dataset_arg,
+    err_console,
+    index_list,
+    print_json,
+    usage_error,
+)
 
 
 def view(
-    path: Path = typer.Argument(..., help="A LeRobot dataset folder, or a log (bag, MCAP, folder log)."),
-    episode: list[int] = typer.Option([], "--episode", "-e", help="Episode index (repeatable; dataset only). "
-                                      "Default: episode 0."),
+    path: Path | None = typer.Argument(
+        None, show_default=False, help="A LeRobot dataset folder, or a log (bag, MCAP, folder log). Or give "
+        "--repo-id."),
+    repo_id: RepoIdOpt = None,
+    root: RootOpt = None,
+    episodes_spec: EpisodesOpt = None,
+    episode: list[int] = typer.Option([], "--episode", hidden=True, help="One episode (repeatable); --episodes "
+                                      "takes them all at once."),
     spawn: bool = typer.Option(False, "--spawn", help="Open the native Rerun viewer."),
     save: Path | None = typer.Option(None, "--save", help="Write the recording to FILE.rrd (several episodes: "
                                      "FILE-episode_N.rrd each)."),
@@ -37,9 +55,9 @@ def view(
 
     Examples:
 
-      tactool view datasets/peel --episode 3
+      tactool view datasets/peel --episodes 3
 
-      tactool view datasets/peel -e 0 -e 1 --save peel.rrd
+      tactool view datasets/peel -e 0,1 --save peel.rrd
 
       tactool view logs/run.bag --save run.rrd
 
@@ -47,6 +65,7 @@ def view(
 
       tactool view datasets/peel -e 3 --predictions infer/predictions.parquet
     """
+    path = dataset_arg(path, repo_id, root)
     sinks = [s for s, on in (("spawn", spawn), ("save", save is not None), ("serve", serve)) if on]
     if len(sinks) > 1:
         raise usage_error("choose one of them", "--spawn", "--save", "--serve")
@@ -59,9 +78,10 @@ def view(
         raise TactoolError(f"{path}: no such file or folder")
     sink = sinks[0] if sinks else session.default_sink()
     dataset = is_dataset(path)
-    if not dataset and episode:
-        raise usage_error(f"{path} is a log, which is one episode; --episode applies to datasets", "--episode")
-    episodes = episode or [0]
+    chosen = sorted({*(index_list(episodes_spec) or []), *episode})
+    if not dataset and chosen:
+        raise usage_error(f"{path} is a log, which is one episode; --episodes applies to datasets", "--episodes")
+    episodes = chosen or [0]
     if predictions is not None and (not dataset or len(episodes) != 1):
         raise usage_error("applies to one episode of a dataset", "--predictions")
     started = time.perf_counter()

@@ -22,11 +22,12 @@ from tactool.contact.views import check_views, resolve_views
 from tactool.core import phases as phases_mod
 from tactool.core.gate import REPEAT_RULE, GateParams, gate
 from tactool.core.roles import is_taxels
+from tactool.core.state_with import CONTACT_NAMES
 from tactool.dataset import phasefile as phases_io
 from tactool.dataset.edit import NewColumn, write_columns
 from tactool.dataset.frames import storage
-from tactool.dataset.reader import episodes_table, info, manifest
-from tactool.dataset.schema import CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, MANIFEST, PHASES
+from tactool.dataset.reader import episodes_table, info, manifest, read_columns
+from tactool.dataset.schema import CONTACT_DELTA, CONTACT_GATE, CONTACT_RHO, MANIFEST, PHASES, STATE
 from tactool.errors import DatasetError
 from tactool.files import jsonable
 
@@ -115,6 +116,7 @@ def recompute(src: Path, out: Path | None, opts: RegateOptions,
         NewColumn(CONTACT_GATE, {"dtype": "float32", "shape": [1], "names": ["gate"]},
                   {i: x.astype(np.float32) for i, x in g.items()}),
     ]
+    columns += _state_with_gate(src, inf["features"], rho, g)
     order = sorted(g)
     ei = np.concatenate([np.full(len(g[i]), i, dtype=np.int64) for i in order])
     fi = np.concatenate([np.arange(len(g[i]), dtype=np.int64) for i in order])
@@ -133,3 +135,23 @@ def recompute(src: Path, out: Path | None, opts: RegateOptions,
     return RegateResult(res.out, res.backup, kinds, "video" in kinds.values(), len(order), total,
                         time.perf_counter() - started, float(np.median(all_rho)) if all_rho.size else 0.0,
                         float(gv.mean()))
+
+
+def _state_with_gate(src: Path, features: dict[str, Any], rho: dict[int, np.ndarray],
+                     g: dict[int, np.ndarray]) -> list[NewColumn]:
+    """observation.state with its contact_gate / contact_rho entries (`--state-with`) set to the new values,
+    so the state never disagrees with the gate columns; nothing when the state carries neither."""
+    spec = features.get(STATE) or {}
+    names = list(spec.get("names") or [])
+    at = {item: names.index(n) for item, n in CONTACT_NAMES.items() if n in names}
+    if not at:
+        return []
+    state = read_columns(src, [STATE], sorted(g))
+    eps = state["episode_index"].reshape(-1)
+    values = {}
+    for i in sorted(g):
+        rows = np.array(state[STATE][eps == i], dtype=np.float32)
+        for item, col in at.items():
+            rows[:, col] = (g if item == "gate" else rho)[i].reshape(-1)
+        values[i] = rows
+    return [NewColumn(STATE, {"dtype": "float32", "shape": [len(names)], "names": names}, values)]

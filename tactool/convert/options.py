@@ -40,7 +40,7 @@ class ConvertOptions:
             phases=w.phases, sync=self.sync, action_mode=self.action_mode, robot_type=self.robot_type,
             mapping_sha256=sha256_of(self.mapping_file)[1] if self.mapping_file else None, task=self.task,
             urdf_sha256=sha256_of(self.urdf)[1] if self.urdf else None, ee_link=self.ee_link, extras=self.extras,
-            salvage=self.salvage)
+            salvage=self.salvage, image_size=w.image_size, image_fit=w.image_fit, state_with=w.state_with)
 
 
 @cache

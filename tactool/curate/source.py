@@ -116,26 +116,19 @@ def _read_json(path: Path) -> Any:
 
 
 def parse_episodes(text: str, n: int, where: Path, option: str) -> list[int]:
-    """'0,3,7' or '2:5' ranges (stop excluded) -> sorted unique indices, each checked against `n`."""
-    out: set[int] = set()
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            continue
-        a, colon, b = part.partition(":")
-        try:
-            span = range(int(a), int(b)) if colon else range(int(a), int(a) + 1)
-        except ValueError as err:
-            raise DatasetError(f"{where}: {option} {text!r}: {part!r} is not an episode index or a:b range") from err
-        if colon and len(span) == 0:
-            raise DatasetError(f"{where}: {option} {text!r}: the range {part!r} is empty")
-        bad = [e for e in span if not 0 <= e < n]
-        if bad:
-            raise DatasetError(f"{where}: {option}: episode {bad[0]} does not exist (the dataset has episodes "
-                               f"0..{n - 1})")
-        out.update(span)
-    if not out:
-        raise DatasetError(f"{where}: {option} {text!r} names no episode")
-    return sorted(out)
+    """The one episode syntax (tactool.core.selection: '0,3,5-9', '2:5') -> sorted unique indices, each
+    checked against the dataset's `n` episodes."""
+    from tactool.core.selection import parse_episodes as parse
+
+    try:
+        out = parse(text)
+    except ValueError as err:
+        raise DatasetError(f"{where}: {option} {text!r}: {err}") from err
+    bad = [e for e in out if e >= n]
+    if bad:
+        raise DatasetError(f"{where}: {option}: episode {bad[0]} does not exist (the dataset has episodes "
+                           f"0..{n - 1})")
+    return out
 
 
 def sync_quality(record: dict[str, Any], length: int) -> float:

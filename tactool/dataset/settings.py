@@ -33,9 +33,13 @@ class ConversionSettings:
     extras: tuple[str, ...] = ()  # kept of the robot state beyond the joints (wrench, effort)
     task: str | None = None
     salvage: bool = False
+    image_size: tuple[int, int] | None = None  # every image view stored at (H, W); None: as recorded
+    image_fit: str = "pad"
+    state_with: tuple[str, ...] = ()  # appended to observation.state
 
     # the keys a dataset's manifest records, which --append compares
-    RECORDED = ("gate", "gate_resize", "tactile_storage", "vcodec", "crf", "phases", "sync", "action_mode")
+    RECORDED = ("gate", "gate_resize", "tactile_storage", "vcodec", "crf", "phases", "sync", "action_mode",
+                "image_size", "image_fit", "state_with")
 
     def to_json(self) -> dict[str, Any]:
         """The JSON form (job.json of a resume, the cluster plan's settings)."""
@@ -47,6 +51,9 @@ class ConversionSettings:
             "mapping_sha256": self.mapping_sha256, "task": self.task, "salvage": self.salvage,
             **({"urdf_sha256": self.urdf_sha256, "ee_link": self.ee_link} if self.urdf_sha256 else {}),
             **({"extras": list(self.extras)} if self.extras else {}),
+            "image_size": list(self.image_size) if self.image_size else None,
+            "image_fit": self.image_fit if self.image_size else None,
+            "state_with": list(self.state_with),
         })
 
     def recorded_json(self) -> dict[str, Any]:
@@ -68,6 +75,9 @@ def from_manifest(man: Mapping[str, Any]) -> dict[str, Any]:
         "phases": gate.get("phases"),
         "sync": man.get("sync"),
         "action_mode": (man.get("action") or {}).get("mode"),
+        "image_size": (man.get("images") or {}).get("size"),
+        "image_fit": (man.get("images") or {}).get("fit"),
+        "state_with": list(man.get("state_with") or []),
     }
 
 

@@ -24,12 +24,15 @@ import numpy.typing as npt
 import tactool
 from tactool.core.episode import STATE_NAMES, Episode
 from tactool.core.gate import REPEAT_RULE, TAXEL_SCALE, Gated, GateParams, gate
+from tactool.core.imaging import FIT_TEXT, Fit, fit_frame
 from tactool.core.phases import PhaseParams
 from tactool.core.roles import is_tactile_key
+from tactool.core.state_with import SOURCE_KEY, appended_names, extended
 from tactool.dataset import assemble as merge
 from tactool.dataset import lerobot_compat
 from tactool.dataset import meta as ds_meta
 from tactool.dataset.layout import SHARD_META
+from tactool.dataset.location import repo_id_of
 from tactool.dataset.schema import (
     ACTION,
     CONTACT_DELTA,
@@ -59,6 +62,10 @@ class WriterOptions:
     overwrite: bool = False
     encoder_threads: int | None = None  # threads per video encoder (None: the cores shared among the videos)
     cores: int | None = None  # cores this writer may use (None: all this process may run on); parallel runs split them
+    image_size: tuple[int, int] | None = None  # (H, W) every image view is stored at; None: as recorded
+    image_fit: Fit = "pad"
+    state_with: tuple[str, ...] = ()  # appended to observation.state: gate, rho, wrench, effort
+    repo_id: str | None = None  # the dataset's name for lerobot and the Hub; None: local/<folder>
 
 
 def available_cores() -> int:
@@ -108,7 +115,7 @@ class ShardWriter:
         threads = self.opts.encoder_threads or max(1, cores // max(1, n_videos))
         cls = lerobot_compat.dataset_class()
         return cls.create(
-            repo_id=f"local/{self.out.name}", fps=self.settings.sync.fps, features=features, root=root,
+            repo_id=repo_id_of(self.out, self.opts.repo_id), fps=self.settings.sync.fps, features=features, root=root,
             robot_type=robot_type, use_videos=True, video_backend=lerobot_compat.video_backend(),
             rgb_encoder=self._rgb, streaming_encoding=True, encoder_threads=threads,
             image_writer_threads=4 if self.opts.tactile_storage == "image" else 0,
@@ -126,16 +133,22 @@ class ShardWriter:
         tmp = self.stage.new_tmp()
         ds: Any = None
         feats: dict[str, dict[str, Any]] = {}
+        stored, fit, with_ = self.opts.image_size, self.opts.image_fit, self.opts.state_with
         try:
             for k, gf in enumerate(frames):
+                # the gate came from the raw frames; only what is stored is resized
+                images = gf.images if stored is None else {
+                    key: v if key in ep.arrays else fit_frame(v, stored, fit) for key, v in gf.images.items()}
                 if k == 0:
-                    feats = self._check_features(ep, gf.images)
+                    feats = self._check_features(ep, images)
                     ds = self._create(tmp, feats, self.robot_type(ep))
                 delta[k] = gf.delta
                 rho[k] = r = gf.rho
                 g = gf.gate
-                frame: dict[str, Any] = {k: v.reshape(-1) if k in ep.arrays else v for k, v in gf.images.items()}
-                frame[STATE] = ep.state[k]
+                frame: dict[str, Any] = {k: v.reshape(-1) if k in ep.arrays else v for k, v in images.items()}
+                frame[STATE] = ep.state[k] if not with_ else extended(ep.state[k], with_, {
+                    CONTACT_GATE: np.array([g], np.float32), CONTACT_RHO: np.array([r], np.float32),
+                    **{key: v[k] for key, (v, _) in ep.extras.items()}})
                 frame[ACTION] = ep.action[k]
                 frame[SPACEMOUSE] = ep.spacemouse[k]
                 for key, (values, _) in ep.extras.items():
@@ -176,7 +189,8 @@ class ShardWriter:
     def _check_features(self, ep: Episode, fr: dict[str, npt.NDArray[np.uint8]]) -> dict[str, dict[str, Any]]:
         shapes = {k: tuple(int(x) for x in fr[k].shape) for k in ep.images}
         feats = build_features(shapes, ep.action_names, self.opts.tactile_storage,  # type: ignore[arg-type]
-                               ep.state_names, {k: names for k, (_, names) in ep.extras.items()},
+                               (*ep.state_names, *self._appended(ep)),
+                               {k: names for k, (_, names) in ep.extras.items()},
                                {k: tuple(int(x) for x in v.shape[1:]) for k, (v, _) in ep.arrays.items()})
         have = merge.comparable(feats)
         if self.features is not None and have != self.features:
@@ -184,6 +198,20 @@ class ShardWriter:
             raise DatasetError(f"{ep.source_path}: features differ from the dataset's first episode "
                                f"({', '.join(diff)}); convert it into a separate dataset")
         return feats
+
+    def _appended(self, ep: Episode) -> list[str]:
+        """The names --state-with adds to the state; DatasetError naming the log where a value is missing."""
+        names_of = {k: names for k, (_, names) in ep.extras.items()}
+        has_views = any(is_tactile_key(k) for k in [*ep.images, *ep.arrays])
+        for item in self.opts.state_with:
+            key = SOURCE_KEY[item]
+            if key in (CONTACT_GATE, CONTACT_RHO) and not has_views:
+                raise DatasetError(f"{ep.source_path}: --state-with {item}: the log has no tactile view, so no "
+                                   "contact gate")
+            if key not in (CONTACT_GATE, CONTACT_RHO) and key not in names_of:
+                hint = "a wrench topic, or --extras wrench" if item == "wrench" else "--extras effort"
+                raise DatasetError(f"{ep.source_path}: --state-with {item}: the episode has no {key} ({hint})")
+        return appended_names(self.opts.state_with, names_of)
 
     def _episode_record(self, ep: Episode, rho: npt.NDArray[np.float64], delta: npt.NDArray[np.float64],
                         seconds: float) -> dict[str, Any]:
@@ -317,6 +345,7 @@ class DatasetWriter(ShardWriter):
             "tactool_version": tactool.__version__,
             "lerobot_version": lerobot_compat.lerobot_version(),
             "created_utc": now,
+            "repo_id": repo_id_of(self.out, self.opts.repo_id),
             "gate": self._gate_section(),
             "sync": self.settings.sync.to_dict(),
             "state_names": (self.features or {}).get(STATE, {}).get("names") or list(STATE_NAMES),
@@ -324,6 +353,8 @@ class DatasetWriter(ShardWriter):
                        "names": (self.features or {}).get(ACTION, {}).get("names")},
             "tactile_storage": self.opts.tactile_storage,
             "video": {"vcodec": self.opts.vcodec, "crf": self.opts.crf},
+            **({"images": images_section(self.opts.image_size, self.opts.image_fit)} if self.opts.image_size else {}),
+            **({"state_with": list(self.opts.state_with)} if self.opts.state_with else {}),
             "sources": self.sources,
             "rejected": rejected,
             **extra,
@@ -352,6 +383,12 @@ class DatasetWriter(ShardWriter):
     def kept(self) -> int:
         """Finished episodes an interrupted run leaves for --resume."""
         return len(self.stage.staged()) if self.stage.root.exists() else 0
+
+
+def images_section(size: tuple[int, int], fit: Fit) -> dict[str, Any]:
+    """The manifest's record of image views stored at one size (`convert --image-size`, `curate resize`)."""
+    return {"size": list(size), "fit": fit, "how": FIT_TEXT[fit],
+            "gate": "computed from the raw frames at ingest, before resizing"}
 
 
 def _close_quietly(ds: Any) -> None:

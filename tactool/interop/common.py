@@ -85,22 +85,15 @@ class SourceEpisode:
 
 
 def parse_episodes(text: str | None) -> list[int] | None:
-    """"0,2,5-7" -> [0, 2, 5, 6, 7]; None or "" -> None (all)."""
+    """The one episode syntax ("0,2,5-7", tactool.core.selection); None or "" -> None (all)."""
+    from tactool.core.selection import parse_episodes as parse
+
     if not text or not text.strip():
         return None
-    out: list[int] = []
     try:
-        for part in (p.strip() for p in text.split(",")):
-            if not part:
-                continue
-            a, sep, b = part.partition("-")
-            lo, hi = int(a), int(b) if sep else int(a)
-            if lo < 0 or hi < lo:
-                raise ValueError(part)
-            out.extend(range(lo, hi + 1))
+        return parse(text)
     except ValueError as err:
-        raise DatasetError(f"--episodes {text!r}: expected indices and ranges such as 0,2,5-7") from err
-    return sorted(set(out))
+        raise DatasetError(f"--episodes {text!r}: {err}") from err
 
 
 def select(root: Path, episodes: list[int] | None) -> tuple[dict[str, Any], list[dict[str, Any]]]:

@@ -22,8 +22,8 @@ Progress = Callable[[str, int, int], None]  # (check, done, total)
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
-CHECKS = ("load", "features", "profile", "rows", "videos", "images", "finite", "stats", "gate", "gate.recompute",
-          "phases", "manifest", "episode_meta")
+CHECKS = ("load", "features", "profile", "rows", "videos", "video_meta", "images", "finite", "stats", "gate",
+          "gate.recompute", "phases", "manifest", "episode_meta")
 NOT_TACTOOL = f"not written by tactool: no {MANIFEST}"
 GATE_ONLY = "written by `tactool gate` on a dataset tactool did not convert (manifest origin gate)"
 INFO = "meta/info.json"

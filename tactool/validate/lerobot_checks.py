@@ -68,6 +68,11 @@ def _check_features(ctx: Ctx) -> None:
             if not any(c.startswith(f"videos/{key}/") for m in ctx.meta_rows.values() for c in m):
                 ctx.add("error", "video feature without videos/<key>/* columns", file="meta/episodes", key=key)
             continue
+        if dtype == "language":  # lerobot's language annotations (tactool curate annotate): lists of rows
+            for path, schema in zip(ctx.files, ctx.schemas, strict=True):
+                if schema is not None and key not in schema.names:
+                    ctx.add("error", "column missing", file=ctx.rel(path), key=key)
+            continue
         if dtype not in (*ARROW, "image", "string"):
             ctx.add("warning", f"dtype {dtype!r} is not checked", file=INFO, key=key)
             continue
@@ -172,7 +177,7 @@ def _check_videos(ctx: Ctx) -> None:
                     key=key)
             continue
         if path not in times:
-            times[path] = _packet_times(ctx, path, key, shape, av)
+            times[path] = _packet_times(ctx, path, key, av)
         t = times[path]
         if t is None:
             continue
@@ -184,17 +189,15 @@ def _check_videos(ctx: Ctx) -> None:
             _decode_ends(ctx, key, e, shape, ctx.rel(path))
 
 
-def _packet_times(ctx: Ctx, path: Path, key: str, shape: list[int], av: Any) -> F64 | None:
-    """Presentation times (s) of a video file's frames, from its packets."""
+def _packet_times(ctx: Ctx, path: Path, key: str, av: Any) -> F64 | None:
+    """Presentation times (s) of a video file's frames, from its packets (video_meta compares the stream's
+    size, codec and rate with info.json)."""
     if not path.is_file():
         ctx.add("error", "video file missing", file=ctx.rel(path), key=key)
         return None
     try:
         with av.open(str(path)) as c:
             s = c.streams.video[0]
-            if shape and [s.height, s.width] != shape[:2]:
-                ctx.add("error", f"video is {s.width}x{s.height}, the feature's shape is {shape}", file=ctx.rel(path),
-                        key=key)
             tb = float(s.time_base or 1)
             return np.asarray([p.pts * tb for p in c.demux(s) if p.pts is not None and p.size], dtype=float)
     except (av.error.FFmpegError, IndexError) as err:

@@ -51,7 +51,8 @@ def _check_profile(ctx: Ctx) -> None:
                               arrays=taxels)
         for k in taxels:  # non-image tactile views: flat float32 values named by their place in the sensor
             want[k] = {**want[k], "names": feats[k].get("names")}
-        for key in sorted(set(feats) - set(want) - set(INDEX_COLUMNS)):
+        language = {k for k, f in feats.items() if f.get("dtype") == "language"}  # lerobot's own annotations
+        for key in sorted(set(feats) - set(want) - set(INDEX_COLUMNS) - language):
             ctx.add("warning", "not part of tactool's profile", file=INFO, key=key)
     for key, spec in want.items():
         have = feats.get(key)
@@ -91,6 +92,20 @@ def _check_gate(ctx: Ctx) -> None:
         if rho is not None and g is not None and params is not None:
             _differs(ctx, g, gate_fn(rho[:, 0], params), GATE_TOL, "gate is not g(rho) with the manifest's gate "
                      "parameters", e, CONTACT_GATE)
+        _check_state_with(ctx, e, {CONTACT_GATE: g, CONTACT_RHO: rho})
+
+
+def _check_state_with(ctx: Ctx, e: int, contact: dict[str, F64 | None]) -> None:
+    """The contact values `--state-with` put in observation.state equal the gate columns."""
+    from tactool.core.state_with import CONTACT_NAMES, SOURCE_KEY
+
+    names = list((ctx.features.get(STATE) or {}).get("names") or [])
+    state = ctx.column(STATE, e)
+    for item, name in CONTACT_NAMES.items():
+        x = contact[SOURCE_KEY[item]]
+        if name in names and state is not None and x is not None and len(x) == len(state):
+            _differs(ctx, state[:, names.index(name)].reshape(-1, 1), x, 0.0,
+                     f"observation.state's {name} is not {SOURCE_KEY[item]}", e, STATE)
 
 
 def _differs(ctx: Ctx, stored: F64, want: F64, tol: float, what: str, e: int, key: str) -> None:
@@ -111,8 +126,13 @@ def recompute_blocker(ctx: Ctx, gate: bool) -> str | None:
         return NOT_TACTOOL if not ctx.is_tactool else f"{MANIFEST} records no usable gate parameters"
     if missing := [k for k in ctx.tactile_keys() if k not in ctx.features]:
         return f"no tactile feature {', '.join(missing)}"
-    if str(ctx.gate_section.get("computed_from", "")).startswith("decoded video"):
+    origin = str(ctx.gate_section.get("computed_from", ""))
+    if origin.startswith(("decoded video", "stored image")):
         return None  # `tactool gate` computed the stored gate from these very frames
+    size = ((ctx.manifest or {}).get("images") or {}).get("size")
+    if size:  # convert --image-size or curate resize: the stored frames are not the ones the gate saw
+        return (f"the views are stored at {size[0]}x{size[1]} (manifest images.size), the gate was computed from "
+                "the raw frames before resizing")
     lossy = []
     for k in ctx.tactile_keys():
         vi = ctx.features[k].get("info") or {}

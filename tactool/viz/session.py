@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any, Literal
 
+from tactool.errors import TactoolError
 from tactool.files import atomic_path
 from tactool.viz.content import EpisodeView
 from tactool.viz.log import blueprint, log_episode
@@ -72,9 +73,7 @@ def serve(views: list[EpisodeView], host: str = "127.0.0.1", port: int = 9876, w
     for i, view in enumerate(views):
         rec = _recording(view, i)
         if i == 0:
-            sink = rr.GrpcServerSink(bind_ip=host, port=port)
-            rec.set_sinks(sink, default_blueprint=blueprint(view))
-            uri = sink.uri
+            uri = _grpc_server(rec, host, port, blueprint(view))
         else:
             rec.set_sinks(rr.GrpcSink(uri), default_blueprint=blueprint(view))
         log_episode(rec, view)
@@ -82,3 +81,19 @@ def serve(views: list[EpisodeView], host: str = "127.0.0.1", port: int = 9876, w
         recs.append(rec)
     rr.serve_web_viewer(web_port=web_port, open_browser=open_browser, connect_to=uri)
     return uri, f"http://{'localhost' if host in ('127.0.0.1', '0.0.0.0') else host}:{web_port}/?url={uri}", recs
+
+
+def _grpc_server(rec: Any, host: str, port: int, default_blueprint: Any) -> str:
+    """Serve `rec` over gRPC on host:port; its URI. rerun before GrpcServerSink (0.33, the version lerobot[viz]
+    0.6 allows) can only bind every interface, so a narrower --host is refused rather than silently widened."""
+    import rerun as rr
+
+    if hasattr(rr, "GrpcServerSink"):
+        sink = rr.GrpcServerSink(bind_ip=host, port=port)
+        rec.set_sinks(sink, default_blueprint=default_blueprint)
+        return str(sink.uri)
+    if host != "0.0.0.0":
+        raise TactoolError(f"--serve --host {host}: rerun-sdk {rr.__version__} serves on every interface only; "
+                           "pass --host 0.0.0.0 to accept that, or use rerun-sdk >= 0.41 (lerobot[viz] 0.6 pins "
+                           "< 0.34), or save a recording with --save")
+    return str(rec.serve_grpc(grpc_port=port, default_blueprint=default_blueprint))
