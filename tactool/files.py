@@ -32,6 +32,26 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+def default_mode() -> int:
+    """The mode a new file gets under this process's umask (0o644 under the usual 022)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except OSError:
+        pass
+    return 0o644
+
+
+def give_default_mode(root: Path) -> None:
+    """Files under `root` that a library wrote through a private temporary file (mode 0600: lerobot's video
+    concatenation) get the mode any new file gets, so other users of a shared dataset can read them."""
+    mode = default_mode()
+    for f in root.rglob("*"):
+        if f.is_file() and not f.is_symlink() and (f.stat().st_mode & 0o777) != mode:
+            f.chmod(mode)
+
+
 @contextmanager
 def atomic_path(path: Path | str) -> Iterator[Path]:
     """Yield a temporary path to write `path` through; on success it is synced and renamed over `path`,

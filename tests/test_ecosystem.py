@@ -201,3 +201,14 @@ def test_short_flags_mean_one_thing() -> None:
     walk(typer.main.get_command(app))
     assert meaning["-e"] == {"--episodes"} and meaning["-o"] == {"--out"}
     assert {k: v for k, v in meaning.items() if len(v) > 1} == {}
+
+
+def test_every_file_is_readable_by_others(small_dataset: Path) -> None:
+    """A dataset on a shared filesystem: lerobot's video concatenation writes 0600 files; tactool gives them the
+    mode every other file gets."""
+    from tactool.files import default_mode
+
+    modes = {f.relative_to(small_dataset).as_posix(): f.stat().st_mode & 0o777
+             for f in small_dataset.rglob("*") if f.is_file()}
+    assert any(k.endswith(".mp4") for k in modes)
+    assert {k: oct(m) for k, m in modes.items() if m != default_mode()} == {}

@@ -38,7 +38,7 @@ from tactool.dataset.layout import INDEX_COLUMNS, INFO, TACTOOL_META
 from tactool.dataset.publish import building, check_target, copy_tree
 from tactool.dataset.schema import MANIFEST, STATE
 from tactool.errors import DatasetError, TactoolError, one_line
-from tactool.files import write_json
+from tactool.files import give_default_mode, write_json
 
 # Each tactool tool has a staging folder of its own (tactool.dataset.layout.STAGING_TOOLS); resize uses
 # curate's, as every curate command does.
@@ -121,6 +121,7 @@ def resize_dataset(root: Path, out: Path | None, size: tuple[int, int], fit: Fit
                 raise DatasetError(f"{src.root}: episode {e}: lerobot's writer failed: {one_line(str(err))}") from err
             raise
         _check_written(src, pub.staging, expect, carried)
+        give_default_mode(pub.staging / "videos")  # lerobot's concatenation leaves its videos 0600
         before = _finish(src, pub.staging, resized, size, fit, sp)
     return ResizeResult(target, pub.backup, src.n, total, size, fit, before,
                         list(sp.items) if sp else [], sp.added if sp else [], sp.names if sp else None,

@@ -18,7 +18,7 @@ from tactool.dataset.layout import EPISODE_META, INDEX_COLUMNS, MANIFEST, PHASES
 from tactool.dataset.schema import CONTACT_GATE
 from tactool.dataset.settings import ConversionSettings, differences, from_manifest
 from tactool.errors import DatasetError
-from tactool.files import atomic_path, write_json
+from tactool.files import atomic_path, give_default_mode, write_json
 
 
 def read_manifest(root: Path) -> dict[str, Any]:
@@ -54,6 +54,7 @@ def merge(final: Path, base: Path | None, shards: list[Path], records: list[dict
     with contextlib.redirect_stderr(io.StringIO()):
         aggregate_datasets([f"local/{r.name}" for r in roots], f"local/{final.name}", roots=roots,
                            aggr_root=final)
+    give_default_mode(final / "videos")  # lerobot's concatenation leaves its videos 0600
     if base is not None:
         for f in sorted((base / TACTOOL_META).rglob("*")):
             rel = f.relative_to(base)
