@@ -345,7 +345,8 @@ class DatasetWriter(ShardWriter):
             "tactool_version": tactool.__version__,
             "lerobot_version": lerobot_compat.lerobot_version(),
             "created_utc": now,
-            "repo_id": repo_id_of(self.out, self.opts.repo_id),
+            **({"repo_id": self.opts.repo_id} if self.opts.repo_id else {}),  # given, not local/<folder>: the
+            # dataset's content must not depend on where it was built (cluster shards, resumed runs)
             "gate": self._gate_section(),
             "sync": self.settings.sync.to_dict(),
             "state_names": (self.features or {}).get(STATE, {}).get("names") or list(STATE_NAMES),
