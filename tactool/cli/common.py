@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -75,6 +77,21 @@ def print_json(obj: Any) -> None:
 def progress_bar(quiet: bool) -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     console=err_console, disable=quiet, transient=False)
+
+
+@contextmanager
+def count_bar(quiet: bool, what: str) -> Iterator[Callable[[int, int], None]]:
+    """One bar over long counted work (frames, episodes): yields its (done, total) callback."""
+    with progress_bar(quiet) as bar:
+        task: Any = None
+
+        def update(done: int, total: int) -> None:
+            nonlocal task
+            if task is None:
+                task = bar.add_task(what, total=total)
+            bar.update(task, completed=done)
+
+        yield update
 
 
 def preload_lerobot(quiet: bool) -> None:

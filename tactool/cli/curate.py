@@ -23,6 +23,7 @@ from tactool.cli.common import (
     OverwriteOpt,
     QuietOpt,
     console,
+    count_bar,
     err_console,
     out_or_in_place,
     preload_lerobot,
@@ -57,21 +58,6 @@ def _progress(quiet: bool, what: str) -> Iterator[Any]:
     with progress_bar(quiet or not err_console.is_terminal) as bar:
         task = bar.add_task(what, total=None)
         yield lambda stage: bar.update(task, description=f"{what}: {stage}")
-
-
-@contextmanager
-def _frames_bar(quiet: bool, what: str) -> Iterator[Any]:
-    """A bar over frames: yields the (done, total) callback of long per-frame work."""
-    with progress_bar(quiet or not err_console.is_terminal) as bar:
-        task: Any = None
-
-        def update(done: int, total: int) -> None:
-            nonlocal task
-            if task is None:
-                task = bar.add_task(what, total=total)
-            bar.update(task, completed=done)
-
-        yield update
 
 
 def _written(res: Any) -> dict[str, Any]:
@@ -431,7 +417,7 @@ def resize_cmd(
         raise usage_error(str(err), "--state-with") from err
     silent = quiet or as_json
     preload_lerobot(silent)
-    with _frames_bar(silent, f"resize {dataset.name}") as update:
+    with count_bar(silent or not err_console.is_terminal, f"resize {dataset.name}") as update:
         res = resize_dataset(dataset, out, hw, fit, state_with=items, in_place=in_place, overwrite=overwrite,
                              progress=update)
     summary = {"source": str(dataset), "out": str(res.out), "backup": None if res.backup is None else str(res.backup),

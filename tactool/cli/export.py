@@ -2,33 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import typer
 from rich.markup import escape
 
-from tactool.cli.common import JsonOpt, OverwriteOpt, QuietOpt, console, print_json, progress_bar, usage_error
+from tactool.cli.common import JsonOpt, OverwriteOpt, QuietOpt, console, count_bar, print_json, usage_error
 
 app = typer.Typer(help="Export a dataset to other layouts: `dreamtac` (the authors' HDF5 episodes) or `folder` "
                        "(tactool's folder format, which `tactool convert` reads back).",
                   no_args_is_help=True)
-
-
-@contextmanager
-def _bar(quiet: bool, what: str) -> Iterator[Callable[[int, int], None]]:
-    with progress_bar(quiet) as bar:
-        task: Any = None
-
-        def update(done: int, total: int) -> None:
-            nonlocal task
-            if task is None:
-                task = bar.add_task(what, total=total)
-            bar.update(task, completed=done)
-
-        yield update
 
 
 def _report(summary: dict[str, Any], as_json: bool, what: str) -> None:
@@ -76,7 +60,7 @@ def dreamtac(
         names = parse_cameras(cameras)
     except TactoolError as err:  # both read only the option's text
         raise usage_error(str(err)) from err
-    with _bar(quiet or as_json, "dreamtac") as update:
+    with count_bar(quiet or as_json, "dreamtac") as update:
         res = export_dreamtac(dataset, out, episodes=chosen, quality=quality, cameras=names, overwrite=overwrite,
                               progress=update)
     _report({**res.to_dict(), "quality": quality, "cameras": names}, as_json, "HDF5 file(s)")
@@ -115,6 +99,6 @@ def folder(
         chosen = parse_episodes(episodes)
     except TactoolError as err:  # reads only the option's text
         raise usage_error(str(err)) from err
-    with _bar(quiet or as_json, "folder") as update:
+    with count_bar(quiet or as_json, "folder") as update:
         res = export_folder(dataset, out, episodes=chosen, overwrite=overwrite, progress=update)
     _report(res.to_dict(), as_json, "episode folder(s)")

@@ -45,7 +45,8 @@ def push(
 
       tactool push datasets/peel --repo-id you/peel --codec-error codec.json
     """
-    from tactool.interop.hub import PushOptions, check_repo_id, make_plan
+    from tactool.dataset.location import check_repo_id
+    from tactool.interop.hub import PushOptions, make_plan
     from tactool.interop.hub import push as push_dataset
 
     try:

@@ -5,12 +5,10 @@ folder to tactool and to `lerobot-train --dataset.repo_id`. Nothing here reaches
 from __future__ import annotations
 
 import os
-import re
 from pathlib import Path
 
-from tactool.errors import DatasetError
+from tactool.errors import DatasetError, one_line
 
-REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]{0,95}/[A-Za-z0-9][\w.-]{0,95}$")
 LOCAL_NAMESPACE = "local"  # the repo id namespace of a dataset given by its folder only: local/<folder name>
 
 
@@ -22,9 +20,15 @@ def lerobot_home() -> Path:
 
 
 def check_repo_id(repo_id: str) -> str:
-    """USER/NAME or ORG/NAME as the Hub allows them; ValueError naming the form otherwise."""
-    if not REPO_ID.match(repo_id) or ".." in repo_id or repo_id.endswith((".git", ".")):
-        raise ValueError(f"--repo-id {repo_id!r}: expected USER/NAME (letters, digits, '-', '_', '.')")
+    """USER/NAME (or ORG/NAME), checked the way huggingface_hub checks it; ValueError says what is wrong."""
+    from huggingface_hub.utils import HFValidationError, validate_repo_id
+
+    if repo_id.count("/") != 1 or not all(repo_id.split("/")):
+        raise ValueError(f"--repo-id {repo_id!r}: give the repository as USER/NAME (or ORG/NAME)")
+    try:
+        validate_repo_id(repo_id)
+    except HFValidationError as err:
+        raise ValueError(f"--repo-id {repo_id!r}: {one_line(str(err), 200)}") from err
     return repo_id
 
 

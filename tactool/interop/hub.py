@@ -21,6 +21,7 @@ from typing import Any, Final
 from tactool.core.gate import GateParams
 from tactool.core.roles import camera_keys, recognised, role_of_key
 from tactool.dataset import layout, meta
+from tactool.dataset.location import check_repo_id
 from tactool.errors import DatasetError, TactoolError, one_line
 
 # What LeRobotDataset.push_to_hub leaves out of the upload with push_videos=True (lerobot 0.6.1): lerobot's
@@ -74,19 +75,6 @@ class PushPlan:
                 "private": self.private, "license": self.license, "tags": [LEROBOT_TAG, *self.tags],
                 "files": [asdict(f) for f in self.files], "bytes": sum(f.bytes for f in self.files),
                 "card_file": CARD_FILE, "card": self.card}
-
-
-def check_repo_id(repo_id: str) -> str:
-    """USER/NAME, checked the way huggingface_hub checks it; ValueError says what is wrong."""
-    from huggingface_hub.utils import HFValidationError, validate_repo_id
-
-    if repo_id.count("/") != 1 or not all(repo_id.split("/")):
-        raise ValueError(f"{repo_id!r}: give the repository as USER/NAME (or ORG/NAME)")
-    try:
-        validate_repo_id(repo_id)
-    except HFValidationError as err:
-        raise ValueError(f"{repo_id!r}: {one_line(str(err), 200)}") from err
-    return repo_id
 
 
 def card_tags(extra: tuple[str, ...] | list[str]) -> list[str]:
