@@ -52,7 +52,7 @@ def resolve(path: Path | None, repo_id: str | None, root: Path | None) -> Path:
     where = dataset_root(repo_id, root)
     if not (where / "meta" / "info.json").is_file():
         raise DatasetError(f"{repo_id}: no dataset at {where} (looked in {'--root' if root else 'HF_LEROBOT_HOME'}); "
-                           f"download it with `huggingface-cli download {repo_id} --repo-type dataset --local-dir "
+                           f"download it with `hf download {repo_id} --repo-type dataset --local-dir "
                            f"{where}`, or give --root")
     return where
 
